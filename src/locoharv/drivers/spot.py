@@ -1,0 +1,628 @@
+"""Spot over the Boston Dynamics SDK (``bosdyn-client``, the ``spot`` extra).
+
+:class:`SpotDriver` holds one session with the robot:
+
+1. **connect**: an SDK robot object for ``hostname:port`` trusting ``ca_cert`` (Boston Dynamics'
+   root by default; the emulator's own CA for ``locoharv emulate``), authentication, time sync
+   (commands carry robot-clock timestamps), then, unless read-only, the body lease (taken, kept
+   alive by a thread), an E-Stop endpoint (registered as the only one, checked in by a thread:
+   when the check-ins stop, the robot cuts its motors by itself), motor power and a stand;
+2. **commands**: the arm's 10 Hz stream as ``ArmJointMoveCommand`` trajectories
+   (:func:`arm_joint_move_command`: every setpoint with its velocity and its time since a
+   common reference time), split into chunks of at most ``MAX_ARM_TRAJECTORY_POINTS``; base
+   velocity as a synchro ``SE2VelocityCommand`` with a short end time (Spot stops by itself
+   when it is not renewed); a full-body stop;
+3. **feedback**: robot state (arm joints, the body in odom), command feedback, and the hand
+   camera's colour and depth (``ImageClient``).
+
+Every RPC has a timeout; a lost connection raises :class:`SpotConnectionError` and marks the
+session disconnected. :meth:`SpotDriver.stop` never raises: when the robot cannot be reached,
+the E-Stop endpoint's timeout stops it. :meth:`SpotDriver.reconnect` opens a fresh session
+(new channels, authentication, lease and E-Stop registration).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from locoharv.errors import ConfigError, LocoHarvError, MissingExtraError
+from locoharv.mission.robot import ExecutionReport
+from locoharv.planning.trajectory import JointTrajectory
+from locoharv.robot.spot_constants import ARM_JOINT_NAMES
+
+__all__ = [
+    "MAX_ARM_TRAJECTORY_POINTS",
+    "HandImages",
+    "SpotCommandError",
+    "SpotConfig",
+    "SpotConnectionError",
+    "SpotDriver",
+    "arm_joint_move_command",
+    "split_trajectory",
+    "stop_command",
+    "velocity_command",
+]
+
+log = logging.getLogger(__name__)
+
+# An ArmJointTrajectory carries at most this many points (Spot SDK, arm_command.proto); longer
+# streams go out in chunks.
+MAX_ARM_TRAJECTORY_POINTS = 250
+# The first setpoint of a follow is due this long after sending [s]: one loopback/WiFi round
+# trip plus the robot's command processing, so the first knot is never in the past.
+COMMAND_LEAD_S = 0.15
+# A chunk is sent this long before the previous one ends [s].
+CHUNK_OVERLAP_S = 0.3
+# A base velocity command lasts this long unless renewed [s]; the robot then stops by itself.
+VELOCITY_COMMAND_S = 0.6
+# How often a follow polls feedback and robot state [s].
+FEEDBACK_PERIOD_S = 0.05
+# A follow waits this long after its last setpoint for the arm to report completion [s].
+SETTLE_TIMEOUT_S = 2.0
+# Spot's joint names in the robot state, in ARM_JOINT_NAMES order.
+SPOT_ARM_STATE_NAMES = ("arm0.sh0", "arm0.sh1", "arm0.el0", "arm0.el1", "arm0.wr0", "arm0.wr1")
+_ARM_FIELDS = ("sh0", "sh1", "el0", "el1", "wr0", "wr1")
+
+
+class SpotConnectionError(LocoHarvError):
+    """The robot did not answer (network, robot rebooted, service stopped)."""
+
+
+class SpotCommandError(LocoHarvError):
+    """The robot refused a command (lease, power, E-Stop, invalid command)."""
+
+
+def _bosdyn() -> Any:
+    try:
+        import bosdyn.client
+    except ImportError as exc:
+        raise MissingExtraError("bosdyn-client", "spot") from exc
+    return bosdyn.client
+
+
+@dataclass(frozen=True)
+class SpotConfig:
+    """How to reach Spot.
+
+    Attributes:
+        hostname: robot address (``192.168.80.3`` on Spot's own WiFi, ``10.0.0.3`` on the
+            payload port; ``127.0.0.1`` for ``locoharv emulate``).
+        port: the robot's gRPC port (443 on a robot).
+        username: robot account.
+        password_env: environment variable holding the password (never in the file).
+        password: the password itself, for the emulator's fixed account only.
+        ca_cert: root certificate to trust; None: Boston Dynamics' (shipped with bosdyn-client).
+        rpc_timeout_s: timeout of every RPC [s].
+        estop_timeout_s: the E-Stop endpoint's timeout: without a check-in for this long the
+            robot cuts its motors [s].
+        power_on: power the motors on at connect.
+        stand: stand up at connect (the arm only moves on a standing robot).
+        hand_color_source, hand_depth_source: image sources of the hand camera.
+        client_name: name of this client in the robot's logs and lease owner.
+    """
+
+    hostname: str = "192.168.80.3"
+    port: int = 443
+    username: str = "user"
+    password_env: str = "BOSDYN_CLIENT_PASSWORD"
+    password: str | None = None
+    ca_cert: str | None = None
+    rpc_timeout_s: float = 2.0
+    estop_timeout_s: float = 5.0
+    power_on: bool = True
+    stand: bool = True
+    hand_color_source: str = "hand_color_image"
+    hand_depth_source: str = "hand_depth_in_hand_color_frame"
+    client_name: str = "locoharv"
+
+    def __post_init__(self) -> None:
+        if not 0 < self.port < 65536:
+            raise ValueError(f"port {self.port} outside 1-65535")
+        for name in ("rpc_timeout_s", "estop_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0 [s], got {getattr(self, name)}")
+
+    def resolve_password(self) -> str:
+        """The password: ``password`` if set, else the ``password_env`` variable.
+
+        Raises:
+            ConfigError: neither is set.
+        """
+        if self.password is not None:
+            return self.password
+        value = os.environ.get(self.password_env)
+        if value is None:
+            raise ConfigError(
+                f"spot: no password; set the environment variable {self.password_env} "
+                "(or spot.password for the emulator)"
+            )
+        return value
+
+
+@dataclass(frozen=True, eq=False)
+class HandImages:
+    """One hand-camera capture.
+
+    Attributes:
+        rgb: colour image, (H, W, 3) uint8.
+        depth: depth in the colour camera's frame, (H, W) float32 [m]; 0 = no data.
+        fx, fy, cx, cy: pinhole intrinsics of the colour camera [px] (the depth shares them).
+        X_body_sensor: pose of the camera's optical frame in the body frame, (4, 4) [m].
+        X_odom_body: pose of the body in odom at the capture, (4, 4) [m].
+        time: local time of the capture [s].
+    """
+
+    rgb: NDArray[np.uint8]
+    depth: NDArray[np.float32]
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    X_body_sensor: NDArray[np.float64]
+    X_odom_body: NDArray[np.float64]
+    time: float
+
+
+# ---------------------------------------------------------------------------------- commands
+
+
+def _timestamp(t: float) -> Any:
+    from google.protobuf import timestamp_pb2
+
+    ts = timestamp_pb2.Timestamp()
+    ts.seconds = math.floor(t)
+    ts.nanos = round((t - math.floor(t)) * 1e9)
+    if ts.nanos >= 1_000_000_000:
+        ts.seconds, ts.nanos = ts.seconds + 1, ts.nanos - 1_000_000_000
+    return ts
+
+
+def _duration(t: float) -> Any:
+    from google.protobuf import duration_pb2
+
+    d = duration_pb2.Duration()
+    d.FromNanoseconds(round(t * 1e9))
+    return d
+
+
+def arm_joint_move_command(
+    trajectory: JointTrajectory, reference_time_s: float | None = None
+) -> Any:
+    """The ``RobotCommand`` carrying ``trajectory`` as one ``ArmJointMoveCommand``.
+
+    Every knot becomes a point with its positions and velocities (sh0 … wr1 in
+    ``ARM_JOINT_NAMES`` order) and ``time_since_reference = t_k − t_0``.
+
+    Args:
+        trajectory: the Spot arm's setpoints (knots), at most ``MAX_ARM_TRAJECTORY_POINTS``.
+        reference_time_s: when the first knot is due, local clock [s] (bosdyn-client converts
+            it to robot time when sending); None: on arrival.
+
+    Raises:
+        ValueError: wrong joints, or too many points.
+    """
+    from bosdyn.api import robot_command_pb2
+
+    if tuple(trajectory.joint_names) != ARM_JOINT_NAMES:
+        raise ValueError(f"trajectory joints {trajectory.joint_names} are not {ARM_JOINT_NAMES}")
+    n = len(trajectory.times)
+    if n > MAX_ARM_TRAJECTORY_POINTS:
+        raise ValueError(f"{n} points; an ArmJointTrajectory takes {MAX_ARM_TRAJECTORY_POINTS}")
+    command = robot_command_pb2.RobotCommand()
+    traj = command.synchronized_command.arm_command.arm_joint_move_command.trajectory
+    t0 = float(trajectory.times[0])
+    for t, q, v in zip(trajectory.times, trajectory.positions, trajectory.velocities):
+        point = traj.points.add()
+        for name, qi, vi in zip(_ARM_FIELDS, q, v):
+            getattr(point.position, name).value = float(qi)
+            getattr(point.velocity, name).value = float(vi)
+        point.time_since_reference.CopyFrom(_duration(float(t) - t0))
+    if reference_time_s is not None:
+        traj.reference_time.CopyFrom(_timestamp(reference_time_s))
+    return command
+
+
+def split_trajectory(
+    trajectory: JointTrajectory, max_points: int = MAX_ARM_TRAJECTORY_POINTS
+) -> list[JointTrajectory]:
+    """Chunks of at most ``max_points`` knots; each chunk starts with the previous one's last
+    knot, so the arm passes through every knot once and the chunks join without a gap."""
+    if max_points < 2:
+        raise ValueError("max_points must be >= 2")
+    n = len(trajectory.times)
+    chunks = []
+    start = 0
+    while True:
+        end = min(n, start + max_points)
+        chunks.append(
+            JointTrajectory(
+                trajectory.joint_names,
+                trajectory.times[start:end],
+                trajectory.positions[start:end],
+                trajectory.velocities[start:end],
+            )
+        )
+        if end >= n:
+            return chunks
+        start = end - 1
+
+
+def velocity_command(vx: float, vy: float, wz: float) -> Any:
+    """Synchro ``SE2VelocityCommand`` in the body frame: forward, left [m/s], yaw [rad/s].
+
+    The end time is set when sending (``robot_command(..., end_time_secs=...)``)."""
+    from bosdyn.client.robot_command import RobotCommandBuilder
+
+    return RobotCommandBuilder.synchro_velocity_command(v_x=vx, v_y=vy, v_rot=wz)
+
+
+def stop_command() -> Any:
+    """Full-body stop: the base halts, the arm holds."""
+    from bosdyn.client.robot_command import RobotCommandBuilder
+
+    return RobotCommandBuilder.stop_command()
+
+
+def _matrix(pose: Any) -> NDArray[np.float64]:
+    return np.asarray(pose.to_matrix(), dtype=float)
+
+
+# ------------------------------------------------------------------------------------ driver
+
+
+class SpotDriver:
+    """One session with Spot (module docstring).
+
+    Args:
+        config: how to reach the robot.
+        read_only: no lease, E-Stop, power or stand: state and images only (dry run).
+    """
+
+    def __init__(self, config: SpotConfig, read_only: bool = False) -> None:
+        self.config = config
+        self.read_only = read_only
+        self.connected = False
+        self._robot: Any = None
+        self._command: Any = None
+        self._state: Any = None
+        self._image: Any = None
+        self._lease_keepalive: Any = None
+        self._estop_keepalive: Any = None
+        self._estop_endpoint: Any = None
+        self._lock = threading.RLock()
+        self.last_command_id: int | None = None
+
+    # ------------------------------------------------------------------ session
+    def connect(self) -> SpotDriver:
+        """Open the session (module docstring, step 1).
+
+        Raises:
+            SpotConnectionError: the robot does not answer.
+            SpotCommandError: login, lease, E-Stop or power was refused.
+        """
+        client = _bosdyn()
+        from bosdyn.client.estop import EstopClient, EstopEndpoint, EstopKeepAlive
+        from bosdyn.client.image import ImageClient
+        from bosdyn.client.lease import LeaseClient, LeaseKeepAlive
+        from bosdyn.client.robot_command import RobotCommandClient, blocking_stand
+        from bosdyn.client.robot_state import RobotStateClient
+
+        c = self.config
+        password = c.resolve_password()
+        try:
+            sdk = client.create_standard_sdk(c.client_name)
+            if c.ca_cert is not None:
+                if not Path(c.ca_cert).is_file():
+                    raise ConfigError(
+                        f"spot.ca_cert: {c.ca_cert} not found (is `locoharv emulate` running?)"
+                    )
+                sdk.load_robot_cert(c.ca_cert)
+            robot = sdk.create_robot(c.hostname)
+            robot.update_secure_channel_port(c.port)
+            robot.authenticate(c.username, password, timeout=c.rpc_timeout_s)
+            robot.time_sync.wait_for_sync(timeout_sec=max(3.0, c.rpc_timeout_s))
+            self._robot = robot
+            self._state = robot.ensure_client(RobotStateClient.default_service_name)
+            self._command = robot.ensure_client(RobotCommandClient.default_service_name)
+            self._image = robot.ensure_client(ImageClient.default_service_name)
+            if not self.read_only:
+                lease_client = robot.ensure_client(LeaseClient.default_service_name)
+                lease_client.take(timeout=c.rpc_timeout_s)
+                self._lease_keepalive = LeaseKeepAlive(
+                    lease_client, must_acquire=False, return_at_exit=True
+                )
+                estop_client = robot.ensure_client(EstopClient.default_service_name)
+                self._estop_endpoint = EstopEndpoint(
+                    estop_client, f"{c.client_name}-estop", c.estop_timeout_s
+                )
+                self._estop_endpoint.force_simple_setup()
+                self._estop_keepalive = EstopKeepAlive(self._estop_endpoint)
+                if c.power_on:
+                    robot.power_on(timeout_sec=20)
+                if c.stand:
+                    blocking_stand(self._command, timeout_sec=10)
+        except client.exceptions.RpcError as exc:
+            self._teardown()
+            raise SpotConnectionError(
+                f"Spot at {c.hostname}:{c.port} did not answer: {exc}"
+            ) from exc
+        except (client.exceptions.Error, client.exceptions.ResponseError) as exc:
+            self._teardown()
+            raise SpotCommandError(f"Spot at {c.hostname}:{c.port}: {exc}") from exc
+        except Exception as exc:
+            self._teardown()
+            if isinstance(exc, LocoHarvError):
+                raise
+            raise SpotConnectionError(f"Spot at {c.hostname}:{c.port}: {exc}") from exc
+        self.connected = True
+        log.info(
+            "Spot session open at %s:%d (%s)",
+            c.hostname, c.port, "read-only" if self.read_only else "lease, E-Stop, powered",
+        )  # fmt: skip
+        return self
+
+    def _teardown(self) -> None:
+        """Stop the keep-alive threads and drop the channels, without raising."""
+        for keepalive in (self._estop_keepalive, self._lease_keepalive):
+            if keepalive is not None:
+                try:
+                    keepalive.shutdown()
+                except Exception:  # teardown of a dead session must not fail
+                    log.debug("keep-alive shutdown failed", exc_info=True)
+        if self._estop_endpoint is not None and self.connected:
+            try:
+                self._estop_endpoint.deregister(timeout=self.config.rpc_timeout_s)
+            except Exception:
+                log.debug("E-Stop deregister failed", exc_info=True)
+        if self._robot is not None:
+            try:
+                self._robot.time_sync.stop()
+            except Exception:
+                log.debug("time sync stop failed", exc_info=True)
+            try:
+                self._robot.shutdown()
+            except Exception:
+                log.debug("robot shutdown failed", exc_info=True)
+        self._estop_keepalive = self._lease_keepalive = self._estop_endpoint = None
+        self._robot = self._command = self._state = self._image = None
+        self.connected = False
+
+    def close(self) -> None:
+        """Stop, return the lease, deregister the E-Stop endpoint, close the channels."""
+        if self.connected and not self.read_only:
+            self.stop()
+        self._teardown()
+
+    def reconnect(self) -> SpotDriver:
+        """A fresh session (after the connection was lost or the robot rebooted)."""
+        with self._lock:
+            self._teardown()
+            return self.connect()
+
+    def __enter__(self) -> SpotDriver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _rpc(self, what: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        """Call ``fn`` and turn SDK errors into ours; a lost connection ends the session."""
+        if not self.connected:
+            raise SpotConnectionError(f"{what}: no session with Spot (call reconnect())")
+        client = _bosdyn()
+        kwargs.setdefault("timeout", self.config.rpc_timeout_s)
+        try:
+            return fn(*args, **kwargs)
+        except client.exceptions.RpcError as exc:
+            self.connected = False
+            raise SpotConnectionError(f"{what}: connection to Spot lost ({exc})") from exc
+        except (client.exceptions.Error, client.exceptions.ResponseError) as exc:
+            raise SpotCommandError(f"{what}: Spot refused: {exc}") from exc
+
+    # ------------------------------------------------------------------ feedback
+    def robot_state(self) -> Any:
+        """The latest ``bosdyn.api.RobotState``."""
+        return self._rpc("robot state", self._state.get_robot_state)
+
+    def arm_joint_positions(self, state: Any = None) -> NDArray[np.float64]:
+        """The arm's measured joints in ``ARM_JOINT_NAMES`` order [rad]."""
+        state = state if state is not None else self.robot_state()
+        by_name = {j.name: j.position.value for j in state.kinematic_state.joint_states}
+        try:
+            return np.array([by_name[n] for n in SPOT_ARM_STATE_NAMES])
+        except KeyError as exc:
+            raise SpotCommandError(f"robot state has no arm joint {exc} (no arm?)") from exc
+
+    def body_pose(self, state: Any = None) -> NDArray[np.float64]:
+        """The body in odom, (4, 4) [m] (Spot's leg odometry)."""
+        from bosdyn.client.frame_helpers import BODY_FRAME_NAME, ODOM_FRAME_NAME, get_a_tform_b
+
+        state = state if state is not None else self.robot_state()
+        snapshot = state.kinematic_state.transforms_snapshot
+        return _matrix(get_a_tform_b(snapshot, ODOM_FRAME_NAME, BODY_FRAME_NAME))
+
+    def motors_on(self, state: Any = None) -> bool:
+        """Motor power is on."""
+        from bosdyn.api import robot_state_pb2
+
+        state = state if state is not None else self.robot_state()
+        on = robot_state_pb2.PowerState.MOTOR_POWER_STATE_ON
+        return bool(state.power_state.motor_power_state == on)
+
+    def hand_images(self) -> HandImages:
+        """Colour and depth (in the colour frame) from the hand camera."""
+        from bosdyn.api import image_pb2
+        from bosdyn.client.frame_helpers import BODY_FRAME_NAME, ODOM_FRAME_NAME, get_a_tform_b
+
+        c = self.config
+        responses = self._rpc(
+            "hand images",
+            self._image.get_image_from_sources,
+            [c.hand_color_source, c.hand_depth_source],
+        )
+        by_source = {r.source.name: r for r in responses}
+        missing = [s for s in (c.hand_color_source, c.hand_depth_source) if s not in by_source]
+        if missing:
+            raise SpotCommandError(f"no image from {missing}; got {sorted(by_source)}")
+        color, depth = by_source[c.hand_color_source], by_source[c.hand_depth_source]
+        rgb = _decode_color(color.shot.image)
+        d = depth.shot.image
+        if d.pixel_format != image_pb2.Image.PIXEL_FORMAT_DEPTH_U16:
+            raise SpotCommandError(f"{c.hand_depth_source}: not DEPTH_U16")
+        raw = np.frombuffer(d.data, dtype="<u2").reshape(d.rows, d.cols)
+        scale = depth.source.depth_scale or 1000.0
+        k = color.source.pinhole.intrinsics
+        snapshot = color.shot.transforms_snapshot
+        return HandImages(
+            rgb=rgb,
+            depth=(raw.astype(np.float32) / np.float32(scale)),
+            fx=k.focal_length.x,
+            fy=k.focal_length.y,
+            cx=k.principal_point.x,
+            cy=k.principal_point.y,
+            X_body_sensor=_matrix(
+                get_a_tform_b(snapshot, BODY_FRAME_NAME, color.shot.frame_name_image_sensor)
+            ),
+            X_odom_body=_matrix(get_a_tform_b(snapshot, ODOM_FRAME_NAME, BODY_FRAME_NAME)),
+            time=time.time(),
+        )
+
+    # ------------------------------------------------------------------ commands
+    def _send(self, what: str, command: Any, end_time_secs: float | None = None) -> int:
+        if self.read_only:
+            raise SpotCommandError(f"{what}: the session is read-only (dry run)")
+        command_id = int(
+            self._rpc(what, self._command.robot_command, command, end_time_secs=end_time_secs)
+        )
+        self.last_command_id = command_id
+        return command_id
+
+    def command_velocity(self, vx: float, vy: float, wz: float) -> None:
+        """Body-frame base velocity [m/s, m/s, rad/s] for ``VELOCITY_COMMAND_S``."""
+        self._send("base velocity", velocity_command(vx, vy, wz), time.time() + VELOCITY_COMMAND_S)
+
+    def stop(self) -> bool:
+        """Full-body stop; never raises. Returns False when the robot could not be told (its
+        E-Stop endpoint then times out and cuts the motors)."""
+        if self.read_only or self._command is None:
+            return False
+        try:
+            self._command.robot_command(stop_command(), timeout=self.config.rpc_timeout_s)
+            return True
+        except Exception as exc:  # stopping must never be what fails
+            self.connected = False
+            log.error(
+                "Spot stop not delivered (%s); its E-Stop endpoint cuts the motors within %.1f s",
+                exc, self.config.estop_timeout_s,
+            )  # fmt: skip
+            return False
+
+    def follow_arm(
+        self, trajectory: JointTrajectory, stop: threading.Event | None = None
+    ) -> ExecutionReport:
+        """Send ``trajectory`` (its knots are the setpoints) and wait until the arm is there.
+
+        The knots go out as ``ArmJointMoveCommand`` chunks on one reference time; while the arm
+        moves, the measured joints are compared with the knots' interpolation (tracking
+        error). ``stop`` set from another thread ends the follow with a full-body stop.
+
+        Returns:
+            The report; a lost connection or a refused command ends it with ``completed``
+            False and the reason (the robot's E-Stop timeout stops a robot we cannot reach).
+        """
+        stop = stop if stop is not None else threading.Event()
+        chunks = split_trajectory(trajectory)
+        t0 = float(trajectory.times[0])
+        start = time.time() + COMMAND_LEAD_S
+        end = start + float(trajectory.times[-1]) - t0
+        worst = 0.0
+        sent = 0
+        wall0 = time.monotonic()
+
+        def report(completed: bool, reason: str = "") -> ExecutionReport:
+            return ExecutionReport(completed, sent, time.monotonic() - wall0, worst, reason)
+
+        try:
+            command_id = None
+            for i, chunk in enumerate(chunks):
+                chunk_start = start + float(chunk.times[0]) - t0
+                while i > 0 and time.time() < chunk_start - CHUNK_OVERLAP_S:
+                    if stop.wait(FEEDBACK_PERIOD_S):
+                        self.stop()
+                        return report(False, "stopped")
+                    worst = max(worst, self._tracking_error(trajectory, start, t0))
+                command_id = self._send(
+                    "arm trajectory", arm_joint_move_command(chunk, chunk_start)
+                )
+                sent += len(chunk.times) - (1 if i else 0)
+            deadline = end + SETTLE_TIMEOUT_S
+            while True:
+                if stop.wait(FEEDBACK_PERIOD_S):
+                    self.stop()
+                    return report(False, "stopped")
+                now = time.time()
+                if now <= end:
+                    worst = max(worst, self._tracking_error(trajectory, start, t0))
+                    continue
+                if self._arm_done(command_id):
+                    return report(True)
+                if now > deadline:
+                    return report(False, "the arm did not report completion")
+        except SpotConnectionError as exc:
+            self.stop()
+            return report(False, str(exc))
+        except SpotCommandError as exc:
+            return report(False, str(exc))
+
+    def _tracking_error(self, trajectory: JointTrajectory, start: float, t0: float) -> float:
+        q = self.arm_joint_positions()
+        t = min(max(time.time() - start + t0, t0), float(trajectory.times[-1]))
+        expected = np.array(
+            [np.interp(t, trajectory.times, trajectory.positions[:, j]) for j in range(6)]
+        )
+        return float(np.abs(q - expected).max())
+
+    def _arm_done(self, command_id: int | None) -> bool:
+        from bosdyn.api.arm_command_pb2 import ArmJointMoveCommand
+
+        if command_id is None:
+            return True
+        feedback = self._rpc(
+            "arm feedback", self._command.robot_command_feedback, command_id
+        ).feedback.synchronized_feedback.arm_command_feedback.arm_joint_move_feedback
+        status = feedback.status
+        if status == ArmJointMoveCommand.Feedback.STATUS_STALLED:
+            raise SpotCommandError("arm trajectory stalled")
+        return bool(status == ArmJointMoveCommand.Feedback.STATUS_COMPLETE)
+
+
+def _decode_color(image: Any) -> NDArray[np.uint8]:
+    from bosdyn.api import image_pb2
+
+    if image.format == image_pb2.Image.FORMAT_JPEG:
+        import io
+
+        from PIL import Image
+
+        return np.asarray(Image.open(io.BytesIO(image.data)).convert("RGB"), dtype=np.uint8)
+    channels = {
+        image_pb2.Image.PIXEL_FORMAT_RGB_U8: 3,
+        image_pb2.Image.PIXEL_FORMAT_RGBA_U8: 4,
+        image_pb2.Image.PIXEL_FORMAT_GREYSCALE_U8: 1,
+    }.get(image.pixel_format)
+    if channels is None:
+        raise SpotCommandError(f"unsupported colour pixel format {image.pixel_format}")
+    array = np.frombuffer(image.data, dtype=np.uint8).reshape(image.rows, image.cols, channels)
+    if channels == 1:
+        return np.repeat(array, 3, axis=2)
+    return np.ascontiguousarray(array[..., :3])
