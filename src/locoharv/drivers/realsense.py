@@ -1,0 +1,266 @@
+"""The wrist RealSense D435i over ``pyrealsense2`` (the ``realsense`` extra).
+
+:class:`RealSenseCamera` streams colour (RGB8) and depth (Z16) from a device, or plays back a
+``.bag`` recording through the same pipeline. Intrinsics of both streams and the depth-to-colour
+extrinsics are read from the device (or the recording), never assumed. Frames come out as the
+twin's :class:`~locoharv.sim.camera.RgbdFrame`, with the same conventions: optical frames, depth
+in metres in the **depth** imager's own frame (not aligned: perception aligns it with
+``X_color_depth`` and both intrinsics, exactly as for the twin), segmentation all 0 (no truth).
+
+:func:`write_bag` records twin frames into a ``.bag`` through ``rs.software_device`` (colour
+and depth streams with the frames' intrinsics and extrinsics), so bring-up rehearsals and the
+tests play the twin back through the real driver code path.
+
+RealSense extrinsics ``depth → colour`` map a point in the depth frame to the colour frame,
+p_color = R · p_depth + t, with R stored column-major: that is ``X_color_depth``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from locoharv.errors import LocoHarvError, MissingExtraError
+from locoharv.perception.camera_model import PinholeIntrinsics
+
+__all__ = ["RealSenseCamera", "RealSenseConfig", "X_from_extrinsics", "write_bag"]
+
+log = logging.getLogger(__name__)
+
+# Depth units of the recordings written here [m per count] (the D435's default, 1 mm).
+BAG_DEPTH_UNITS_M = 0.001
+
+
+def _rs() -> Any:
+    try:
+        import pyrealsense2 as rs
+    except ImportError as exc:
+        if "libusb" in str(exc):
+            raise LocoHarvError(
+                f"pyrealsense2 needs the system library libusb-1.0 ({exc}); run "
+                "scripts/system-deps.sh"
+            ) from exc
+        raise MissingExtraError("pyrealsense2", "realsense") from exc
+    return rs
+
+
+@dataclass(frozen=True)
+class RealSenseConfig:
+    """The RealSense's settings.
+
+    Attributes:
+        serial: device serial number; None: the first device found.
+        recording: play this recording instead of a device (rosbag2 ``.db3`` from
+            librealsense >= 2.58, ``.bag`` before; relative to the robot config).
+        width, height: stream size of both streams [px].
+        fps: frame rate [Hz].
+        timeout_s: longest wait for a frame [s].
+    """
+
+    serial: str | None = None
+    recording: str | None = None
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    timeout_s: float = 2.0
+
+
+def X_from_extrinsics(extrinsics: Any) -> NDArray[np.float64]:
+    """A RealSense ``rs.extrinsics`` (column-major rotation, translation [m]) as (4, 4)."""
+    X = np.eye(4)
+    X[:3, :3] = np.asarray(extrinsics.rotation, dtype=float).reshape(3, 3).T
+    X[:3, 3] = np.asarray(extrinsics.translation, dtype=float)
+    return X
+
+
+def _intrinsics(profile: Any) -> PinholeIntrinsics:
+    k = profile.as_video_stream_profile().get_intrinsics()
+    return PinholeIntrinsics(int(k.width), int(k.height), k.fx, k.fy, k.ppx, k.ppy)
+
+
+class RealSenseCamera:
+    """Colour + depth from a D435i or a ``.bag`` (module docstring)."""
+
+    def __init__(self, config: RealSenseConfig) -> None:
+        self.config = config
+        self._pipeline: Any = None
+        self.color_intrinsics: PinholeIntrinsics | None = None
+        self.depth_intrinsics: PinholeIntrinsics | None = None
+        self.X_color_depth = np.eye(4)
+
+    def start(self) -> RealSenseCamera:
+        """Start streaming; reads both intrinsics and the extrinsics.
+
+        Raises:
+            LocoHarvError: no device (or no such recording), or the streams are missing.
+        """
+        rs = _rs()
+        c = self.config
+        pipeline = rs.pipeline()
+        cfg = rs.config()
+        if c.recording is not None:
+            if not Path(c.recording).is_file():
+                raise LocoHarvError(f"realsense.recording: {c.recording} not found")
+            cfg.enable_device_from_file(str(c.recording), repeat_playback=False)
+        else:
+            if c.serial is not None:
+                cfg.enable_device(c.serial)
+            cfg.enable_stream(rs.stream.color, c.width, c.height, rs.format.rgb8, c.fps)
+            cfg.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
+        try:
+            profile = pipeline.start(cfg)
+        except RuntimeError as exc:
+            source = c.recording or (c.serial or "any RealSense")
+            raise LocoHarvError(f"RealSense ({source}): {exc}") from exc
+        if c.recording is not None:
+            profile.get_device().as_playback().set_real_time(False)
+        color = profile.get_stream(rs.stream.color)
+        depth = profile.get_stream(rs.stream.depth)
+        self.color_intrinsics = _intrinsics(color)
+        self.depth_intrinsics = _intrinsics(depth)
+        self.X_color_depth = X_from_extrinsics(depth.get_extrinsics_to(color))
+        self._pipeline = pipeline
+        log.info(
+            "RealSense %s: colour %dx%d fx=%.1f, depth fx=%.1f, depth->colour t=%s m",
+            c.recording or c.serial or "device", self.color_intrinsics.width,
+            self.color_intrinsics.height, self.color_intrinsics.fx, self.depth_intrinsics.fx,
+            np.round(self.X_color_depth[:3, 3], 4).tolist(),
+        )  # fmt: skip
+        return self
+
+    def close(self) -> None:
+        """Stop streaming."""
+        if self._pipeline is not None:
+            self._pipeline.stop()
+            self._pipeline = None
+
+    def __enter__(self) -> RealSenseCamera:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def frame(self, X_W_color: NDArray[np.float64] | None = None) -> Any:
+        """The next colour + depth pair as an ``RgbdFrame``.
+
+        Args:
+            X_W_color: pose of the colour optical frame in the world (the hand pose from the
+                robot's kinematics and the camera mount), (4, 4); identity when None.
+
+        Raises:
+            LocoHarvError: no frame within ``timeout_s`` (or the recording ended).
+        """
+        from locoharv.sim.camera import RgbdFrame
+
+        if self._pipeline is None:
+            raise LocoHarvError("RealSenseCamera.frame() before start()")
+        rs = _rs()
+        try:
+            frames = self._pipeline.wait_for_frames(int(self.config.timeout_s * 1e3))
+        except RuntimeError as exc:
+            raise LocoHarvError(f"RealSense: no frame within {self.config.timeout_s} s") from exc
+        color = frames.first_or_default(rs.stream.color)
+        depth = frames.first_or_default(rs.stream.depth)
+        if not color or not depth:
+            raise LocoHarvError("RealSense: a frameset without colour or depth")
+        rgb = np.asanyarray(color.get_data()).copy()
+        units = depth.as_depth_frame().get_units()
+        z = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(units)
+        assert self.color_intrinsics is not None and self.depth_intrinsics is not None
+        X_W_color = np.eye(4) if X_W_color is None else np.asarray(X_W_color, dtype=float)
+        X_W_depth = X_W_color @ self.X_color_depth
+        blank = np.zeros(z.shape, dtype=np.int32)
+        return RgbdFrame(
+            rgb=rgb,
+            depth=z,
+            segmentation=np.zeros(rgb.shape[:2], dtype=np.int32),
+            depth_segmentation=blank,
+            color_intrinsics=self.color_intrinsics,
+            depth_intrinsics=self.depth_intrinsics,
+            X_W_color=X_W_color,
+            X_W_depth=X_W_depth,
+            X_color_depth=self.X_color_depth.copy(),
+            time=depth.get_timestamp() * 1e-3,
+        )
+
+
+def _video_stream(
+    rs: Any, kind: Any, uid: int, k: PinholeIntrinsics, fps: int, fmt: Any, bpp: int
+) -> Any:
+    intr = rs.intrinsics()
+    intr.width, intr.height = k.width, k.height
+    intr.fx, intr.fy, intr.ppx, intr.ppy = k.fx, k.fy, k.cx, k.cy
+    intr.model = rs.distortion.none
+    intr.coeffs = [0.0] * 5
+    vs = rs.video_stream()
+    vs.type, vs.index, vs.uid = kind, 0, uid
+    vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = k.width, k.height, fps, bpp, fmt
+    vs.intrinsics = intr
+    return vs
+
+
+def write_bag(frames: Iterable[Any], path: str | Path, fps: int = 30) -> int:
+    """Record RGB-D frames (``RgbdFrame``-like: rgb, depth [m], both intrinsics,
+    ``X_color_depth``) into a ``.bag`` through ``rs.software_device``.
+
+    Depth is stored as Z16 in ``BAG_DEPTH_UNITS_M``; the depth → colour extrinsics come from
+    the first frame's ``X_color_depth``. Returns the number of frames written.
+    """
+    rs = _rs()
+    frames = list(frames)
+    if not frames:
+        raise ValueError("no frames to record")
+    first = frames[0]
+    device = rs.software_device()
+    depth_sensor = device.add_sensor("Depth")
+    color_sensor = device.add_sensor("Color")
+    depth_profile = depth_sensor.add_video_stream(
+        _video_stream(rs, rs.stream.depth, 0, first.depth_intrinsics, fps, rs.format.z16, 2)
+    )
+    color_profile = color_sensor.add_video_stream(
+        _video_stream(rs, rs.stream.color, 1, first.color_intrinsics, fps, rs.format.rgb8, 3)
+    )
+    depth_sensor.add_read_only_option(rs.option.depth_units, BAG_DEPTH_UNITS_M)
+    X = np.asarray(first.X_color_depth, dtype=float)
+    extrinsics = rs.extrinsics()
+    extrinsics.rotation = X[:3, :3].T.reshape(-1).tolist()  # column-major
+    extrinsics.translation = X[:3, 3].tolist()
+    depth_profile.register_extrinsics_to(color_profile, extrinsics)
+    recorder = rs.recorder(str(path), device)
+    depth_sensor.open(depth_profile)
+    color_sensor.open(color_profile)
+    sink = rs.syncer()
+    depth_sensor.start(sink)
+    color_sensor.start(sink)
+    keep = []  # the SDK reads the pixel buffers after on_video_frame returns
+    for i, f in enumerate(frames):
+        z = np.round(np.asarray(f.depth, dtype=np.float64) / BAG_DEPTH_UNITS_M)
+        depth = np.ascontiguousarray(np.clip(z, 0, 65535).astype(np.uint16))
+        rgb = np.ascontiguousarray(np.asarray(f.rgb, dtype=np.uint8))
+        t_ms = 1e3 * i / fps
+        for sensor, profile, pixels, bpp in (
+            (depth_sensor, depth_profile, depth, 2),
+            (color_sensor, color_profile, rgb, 3),
+        ):
+            vf = rs.software_video_frame()
+            vf.pixels = pixels
+            vf.stride = pixels.shape[1] * bpp
+            vf.bpp = bpp
+            vf.timestamp = t_ms
+            vf.domain = rs.timestamp_domain.hardware_clock
+            vf.frame_number = i
+            vf.profile = profile.as_video_stream_profile()
+            keep.append(pixels)
+            sensor.on_video_frame(vf)
+        sink.wait_for_frames(2000)
+    for sensor in (depth_sensor, color_sensor):
+        sensor.stop()
+        sensor.close()
+    del recorder  # closing the recorder finishes the file
+    return len(frames)
