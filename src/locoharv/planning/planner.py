@@ -136,8 +136,9 @@ class TriManualPlanner:
         """
         grasp_acm = {
             "pincher_peduncle": self._base_acm.allow_all(PINCHER_BODIES, fruit_bodies.peduncle),
+            # A fruit without a body in the model (hardware: FruitBodies("", ())) adds none.
             "cage_fruit": self._base_acm.allow_all(
-                CAGE_BODIES, (fruit_bodies.fruit, *fruit_bodies.peduncle)
+                CAGE_BODIES, tuple(b for b in (fruit_bodies.fruit, *fruit_bodies.peduncle) if b)
             ),
         }
 
