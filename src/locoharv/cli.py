@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from locoharv import __version__
-from locoharv.errors import LocoHarvError
+from locoharv.errors import ConfigError, LocoHarvError
 
 __all__ = ["main"]
 
@@ -304,7 +304,12 @@ def cmd_detector_train(args: argparse.Namespace) -> int:
     from locoharv.experiments.train_detector import train_detector
 
     result = train_detector(
-        args.data, epochs=args.epochs, imgsz=args.imgsz, out=args.out, heldout_yaml=args.heldout
+        [d.strip() for d in args.data.split(",") if d.strip()],
+        epochs=args.epochs,
+        imgsz=args.imgsz,
+        out=args.out,
+        heldout_yaml=args.heldout,
+        init_weights=args.init_weights,
     )
     console = _console()
     console.print(f"trained in {result.seconds / 60:.0f} min; ONNX model: {result.onnx}")
@@ -383,9 +388,13 @@ def cmd_eval_perception(args: argparse.Namespace) -> int:
     table = Table(title=f"eval perception ({args.images} frames, seed {args.seed})")
     for col in ("metric", "value", "goal"):
         table.add_column(col, justify="left" if col == "metric" else "right")
-    table.add_row("mask mAP50", f"{result['mask_map50']:.3f}", ">= 0.95")
-    table.add_row("mask mAP50-95", f"{result['mask_map50_95']:.3f}", "")
-    table.add_row("recall", f"{result['recall']:.3f}", ">= 0.95")
+    table.add_row("mask mAP50 (target fruit)", f"{result['mask_map50']:.3f}", ">= 0.95")
+    table.add_row("mask mAP50-95 (target fruit)", f"{result['mask_map50_95']:.3f}", "")
+    table.add_row("recall (target fruit)", f"{result['recall']:.3f}", ">= 0.95")
+    al = result["all_fruit"]
+    table.add_row(
+        "all labelled fruit: mAP50 / recall", f"{al['mask_map50']:.3f} / {al['recall']:.3f}", ""
+    )
     pe, ae = result["position_error_mm"], result["axis_error_deg"]
     table.add_row(
         "position error median / p90 [mm]", f"{pe['median']:.1f} / {pe['p90']:.1f}", "<= 5 / <= 15"
@@ -395,7 +404,11 @@ def cmd_eval_perception(args: argparse.Namespace) -> int:
     table.add_row(
         "paper's plain centroid median / p90 [mm]", f"{pc['median']:.1f} / {pc['p90']:.1f}", ""
     )
-    table.add_row("fruit scored (0.3-1.0 m, >= 50 % visible)", str(result["fruit_evaluated"]), "")
+    table.add_row(
+        "target fruit (0.3-1.0 m, >= 50 % visible, not cut) / poses scored",
+        f"{result['truth_instances']} / {result['fruit_evaluated']}",
+        "",
+    )
     console.print(table)
     return 0
 
@@ -510,6 +523,8 @@ def _interrupted(console: Any, out: Path) -> int:
 
 
 def cmd_harvest(args: argparse.Namespace) -> int:
+    if args.backend == "hardware":
+        return cmd_harvest_hardware(args)
     _use_offscreen_gl()
     _single_thread_blas()
     from locoharv.experiments.harvest import run_harvest, trial_config
@@ -638,6 +653,7 @@ def _add_experiment_parsers(sub: Any) -> None:
     p.add_argument("--attempts", type=int, default=1, help="attempts per fruit (paper: 1)")
     p.add_argument("--out", default=None, help="output directory (runs/harvest-SCENE-SEED)")
     _add_run_options(p)
+    _add_hardware_options(p)
     p.set_defaults(func=cmd_harvest)
 
     ex = sub.add_parser("experiment", help="the paper's experiments")
@@ -658,6 +674,62 @@ def _add_experiment_parsers(sub: Any) -> None:
     p.add_argument("--out", default=None, help="output directory (runs/sensitivity-SEED)")
     _add_run_options(p)
     p.set_defaults(func=cmd_experiment_sensitivity)
+
+
+# ----------------------------------------------------------------------- hardware
+def _add_hardware_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--backend", choices=("sim", "hardware"), default="sim", help="the twin, or the robot"
+    )
+    p.add_argument("--robot-config", help="robot YAML (hardware; examples/robot-emulated.yaml)")
+    p.add_argument("--target", help="hardware: fruit position X,Y,Z in the body frame [m]")
+    p.add_argument("--dry-run", action="store_true", help="hardware: log commands, send none")
+
+
+def cmd_harvest_hardware(args: argparse.Namespace) -> int:
+    from locoharv.experiments.hardware_harvest import run_hardware_harvest
+
+    if not args.robot_config or not args.target:
+        raise ConfigError("--backend hardware needs --robot-config FILE and --target X,Y,Z")
+    try:
+        target = [float(v) for v in args.target.split(",")]
+    except ValueError:
+        target = []
+    if len(target) != 3:
+        raise ConfigError(f"--target {args.target!r}: expected X,Y,Z in metres, e.g. 1.0,0,0.3")
+    out = Path(args.out or "runs/harvest-hardware")
+    summary = run_hardware_harvest(args.robot_config, target, out, dry_run=args.dry_run)
+    console = _console()
+    outcome = ", ".join(summary["outcomes"]) or "none"
+    mode = "dry run: nothing sent" if args.dry_run else "commands sent"
+    console.print(f"harvest on {args.robot_config} ({mode}): {outcome}")
+    console.print(f"wrote {out / 'commands.jsonl'} and {out / 'mission.json'}")
+    return 0
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    import threading
+
+    from locoharv.drivers.emulate import serve_until, start_emulators
+
+    emulators = start_emulators(args.servos, args.run_dir, args.spot_port)
+
+    def ready(state: dict[str, Any]) -> None:
+        console = _console()
+        console.print(f"servo bus  {state['servo_port']} -> {state['servo_pty']}")
+        console.print(f"Spot       {state['spot_address']} (CA {state['spot_ca_cert']})")
+        console.print(f"state      {Path(args.run_dir) / 'emulate.json'} (Ctrl-C stops)")
+
+    serve_until(threading.Event(), emulators, ready)
+    return 0
+
+
+def _add_emulate_parser(sub: Any) -> None:
+    p = sub.add_parser("emulate", help="servo-bus emulator + local Spot on loopback (bring-up)")
+    p.add_argument("--servos", default="examples/servos.yaml", help="servo calibration YAML")
+    p.add_argument("--run-dir", default="/tmp/locoharv-emulate", help="pty link, CA, state")
+    p.add_argument("--spot-port", type=int, default=50443, help="local Spot port (0: any)")
+    p.set_defaults(func=cmd_emulate)
 
 
 # ------------------------------------------------------------------------ console
@@ -748,12 +820,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     dt = sub.add_parser("detector", help="the fruit detector (training needs the train extra)")
     dt_sub = dt.add_subparsers(dest="detector_command", metavar="SUBCOMMAND", required=True)
-    p = dt_sub.add_parser("train", help="train YOLOv8n-seg from scratch and export ONNX")
-    p.add_argument("--data", required=True, help="dataset.yaml from `locoharv dataset generate`")
+    p = dt_sub.add_parser("train", help="train YOLOv8n-seg and export ONNX")
+    p.add_argument(
+        "--data",
+        required=True,
+        help="dataset.yaml from `locoharv dataset generate` (comma-separated: several, merged)",
+    )
     p.add_argument("--heldout", help="a second dataset.yaml from unseen seeds, for metrics")
     p.add_argument("--epochs", type=int, default=40, help="training epochs")
     p.add_argument("--imgsz", type=int, default=320, help="training image size [px]")
     p.add_argument("--out", default="runs/detector", help="output directory")
+    p.add_argument(
+        "--init-weights",
+        metavar="PATH",
+        help="start from our own earlier .pt checkpoint (a second stage) instead of scratch",
+    )
     p.set_defaults(func=cmd_detector_train)
 
     ev = sub.add_parser("eval", help="evaluations")
@@ -772,6 +853,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval_perception)
 
     _add_experiment_parsers(sub)
+    _add_emulate_parser(sub)
 
     p = sub.add_parser("console", help="the operator console in the browser (console extra)")
     p.add_argument("--scene", default="orchard", help="scene name or YAML path (lab, orchard)")

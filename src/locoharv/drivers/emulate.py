@@ -1,0 +1,122 @@
+"""``locoharv emulate``: the servo-bus emulator and the local Spot on loopback, for bring-up
+rehearsal without a robot.
+
+Everything a robot config needs to find them goes into one run folder (``/tmp/locoharv-emulate``
+by default, what ``examples/robot-emulated.yaml`` points at):
+
+- ``servo-bus``: a symlink to the emulator's pseudo-terminal (the pty's name changes each run,
+  the link does not);
+- ``spot-ca.pem``: the root certificate the local Spot's TLS certificate is signed with;
+- ``emulate.json``: the addresses, for scripts and tests.
+
+The virtual servos start at their calibrated zero (each servo's ``offset`` from ``servos.yaml``),
+so the dual arm reads 0 rad on every joint, as after the calibration procedure.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from locoharv.drivers.lx16a_bus import load_servo_config
+from locoharv.drivers.lx16a_emulator import Lx16aEmulator
+
+__all__ = ["DEFAULT_RUN_DIR", "DEFAULT_SPOT_PORT", "EmulatorSet", "start_emulators"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_RUN_DIR = Path("/tmp/locoharv-emulate")
+# The local Spot's port: fixed, so a robot config can name it (a robot listens on 443).
+DEFAULT_SPOT_PORT = 50443
+STATE_FILE = "emulate.json"
+SERVO_LINK = "servo-bus"
+
+
+@dataclass
+class EmulatorSet:
+    """The running emulators and where to find them."""
+
+    servo_bus: Lx16aEmulator
+    spot: Any  # SpotEmulator (the spot extra is imported lazily)
+    run_dir: Path
+
+    @property
+    def servo_port(self) -> Path:
+        """The stable path of the servo bus (a symlink to the pty)."""
+        return self.run_dir / SERVO_LINK
+
+    def state(self) -> dict[str, Any]:
+        """What ``emulate.json`` holds."""
+        return {
+            "pid": os.getpid(),
+            "servo_port": str(self.servo_port),
+            "servo_pty": self.servo_bus.port,
+            "servo_ids": sorted(self.servo_bus.servos),
+            "spot_address": self.spot.address,
+            "spot_host": self.spot.host,
+            "spot_port": self.spot.port,
+            "spot_username": self.spot.username,
+            "spot_ca_cert": str(self.spot.ca_path),
+        }
+
+    def close(self) -> None:
+        """Stop both emulators and remove the run folder's pointers."""
+        self.spot.close()
+        self.servo_bus.close()
+        for name in (SERVO_LINK, STATE_FILE):
+            (self.run_dir / name).unlink(missing_ok=True)
+
+
+def start_emulators(
+    servos_yaml: str | Path,
+    run_dir: str | Path = DEFAULT_RUN_DIR,
+    spot_port: int = DEFAULT_SPOT_PORT,
+    latency_s: float = 0.0,
+) -> EmulatorSet:
+    """Start the servo-bus emulator (the servos of ``servos_yaml``) and the local Spot.
+
+    Args:
+        servos_yaml: the dual arm's calibration (its ids and zero offsets).
+        run_dir: where the pty link, the CA certificate and ``emulate.json`` go.
+        spot_port: the local Spot's TCP port on 127.0.0.1 (0: any free port).
+        latency_s: servo reply latency [s].
+    """
+    from locoharv.drivers.spot_emulator import SpotEmulator
+
+    run = Path(run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    config = load_servo_config(servos_yaml)
+    ticks = {s.id: s.offset for s in config.servos}
+    bus = Lx16aEmulator(sorted(ticks), initial_ticks=ticks, latency_s=latency_s).start()
+    try:
+        spot = SpotEmulator(run, port=spot_port).start()
+    except Exception:
+        bus.close()
+        raise
+    emulators = EmulatorSet(bus, spot, run)
+    link = emulators.servo_port
+    link.unlink(missing_ok=True)
+    link.symlink_to(bus.port)
+    tmp = run / (STATE_FILE + ".tmp")
+    tmp.write_text(json.dumps(emulators.state(), indent=2) + "\n")
+    tmp.replace(run / STATE_FILE)  # readers never see half a file
+    log.info("emulators up: servo bus %s -> %s, Spot %s", link, bus.port, spot.address)
+    return emulators
+
+
+def serve_until(
+    stop: threading.Event, emulators: EmulatorSet, on_ready: Callable[[dict[str, Any]], None]
+) -> None:
+    """Report the addresses, then run until ``stop`` is set (or Ctrl-C), and clean up."""
+    on_ready(emulators.state())
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        emulators.close()

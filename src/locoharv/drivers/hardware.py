@@ -1,0 +1,314 @@
+"""The real LocoHarv-3 behind the mission's ``Robot`` protocol: Spot + the dual arm + a camera.
+
+:class:`HardwareRobot` composes the three drivers:
+
+- ``spot_arm``, the base, the body pose (leg odometry) and the E-Stop endpoint: :mod:`.spot`;
+- ``left_arm``, ``right_arm`` and the end effectors: the LX-16A bus (:mod:`.lx16a_bus`);
+- the wrist camera: the RealSense D435i (:mod:`.realsense`) or Spot's own hand camera.
+
+It is configured by one robot YAML (:class:`RobotConfig`, ``examples/robot-emulated.yaml``,
+docs/hardware.md) and is always used inside the safety layer (``mission.safety.SafeRobot``):
+limits, watchdog, E-Stop and the command log live there, once, for every backend.
+
+Its clock is the computer's monotonic clock; ``stop()`` may come from any thread (the safety
+layer's watchdog, an E-Stop) and ends a running ``follow`` or ``wait``.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import threading
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from locoharv.config import load_yaml
+from locoharv.drivers.lx16a_bus import (
+    COMMAND_PERIOD_S,
+    END_EFFECTOR_RANGES_RAD,
+    DualArmServos,
+    load_servo_config,
+)
+from locoharv.drivers.realsense import RealSenseCamera, RealSenseConfig
+from locoharv.drivers.spot import SpotConfig, SpotDriver
+from locoharv.errors import ConfigError, LocoHarvError, UnknownNameError
+from locoharv.mission.robot import ExecutionReport
+from locoharv.planning.trajectory import JointTrajectory
+from locoharv.robot.arms import arm_chain
+
+__all__ = ["HardwareRobot", "RobotConfig", "load_robot_config"]
+
+log = logging.getLogger(__name__)
+
+CAMERA_CHOICES = ("realsense", "spot_hand", "none")
+# A small arm has reached its goal when every joint is this close [rad] (the LX-16A's resolution
+# is 0.24°; the servos settle within a few ticks) ...
+SETTLE_TOLERANCE_RAD = 0.02
+# ... and is given this long after its last setpoint to get there [s].
+SETTLE_TIMEOUT_S = 0.6
+# While the base moves, its velocity command is renewed this often [s] (Spot's commands expire
+# after spot.VELOCITY_COMMAND_S).
+BASE_RENEW_S = 0.2
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The robot config file (docs/hardware.md, "Robot config reference").
+
+    Attributes:
+        spot: how to reach Spot.
+        servos: the dual arm's ``servos.yaml`` (relative paths are relative to this file).
+        servo_port: serial port of the bus linker, overriding the one in ``servos``.
+        camera: wrist frames from the ``realsense``, Spot's ``spot_hand`` camera, or ``none``.
+        realsense: the RealSense's settings (``camera: realsense``).
+    """
+
+    spot: SpotConfig = field(default_factory=SpotConfig)
+    servos: str = "servos.yaml"
+    servo_port: str | None = None
+    camera: Literal["realsense", "spot_hand", "none"] = "realsense"
+    realsense: RealSenseConfig = field(default_factory=RealSenseConfig)
+
+    def __post_init__(self) -> None:
+        if self.camera not in CAMERA_CHOICES:
+            raise UnknownNameError("camera", self.camera, CAMERA_CHOICES)
+
+
+def load_robot_config(path: str | Path) -> RobotConfig:
+    """Read a robot config; relative file paths in it are resolved against its folder.
+
+    Raises:
+        ConfigError: the file or a field is wrong, or a file it names does not exist; the
+            message names the field and what to do.
+    """
+    path = Path(path)
+    config = load_yaml(path, RobotConfig)
+    base = path.parent
+
+    def resolve(value: str | None) -> str | None:
+        if value is None:
+            return None
+        p = Path(value).expanduser()
+        return str(p if p.is_absolute() else base / p)
+
+    servos = resolve(config.servos)
+    assert servos is not None
+    if not Path(servos).is_file():
+        raise ConfigError(f"{path}: servos: {servos} not found (a servos.yaml, see examples/)")
+    spot = replace(config.spot, ca_cert=resolve(config.spot.ca_cert))
+    realsense = replace(config.realsense, recording=resolve(config.realsense.recording))
+    return replace(config, servos=servos, spot=spot, realsense=realsense)
+
+
+@functools.lru_cache(maxsize=1)
+def hand_camera_extrinsics() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Poses of the D435i's colour and depth optical frames in the hand frame M, each (4, 4)
+    [m]: the mount of the twin's model (``robot/model.py``), which is the robot's drawing."""
+    import mujoco
+
+    from locoharv.robot.model import robot_spec
+
+    model = robot_spec().compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+
+    def pose(pos: Any, mat: Any) -> NDArray[np.float64]:
+        X = np.eye(4)
+        X[:3, :3] = np.asarray(mat).reshape(3, 3)
+        X[:3, 3] = pos
+        return X
+
+    X_WM = pose(data.site("hand").xpos, data.site("hand").xmat)
+    X_MW = np.linalg.inv(X_WM)
+    optical = np.diag([1.0, -1.0, -1.0])  # MuJoCo camera (−z forward, +y up) -> optical
+    out = []
+    for name in ("wrist_color", "wrist_depth"):
+        X = pose(data.cam(name).xpos, data.cam(name).xmat)
+        X[:3, :3] = X[:3, :3] @ optical
+        out.append(X_MW @ X)
+    return out[0], out[1]
+
+
+class HardwareRobot:
+    """LocoHarv-3 on its drivers (module docstring).
+
+    Args:
+        spot: the open Spot session.
+        servos: the dual arm's bus.
+        camera: the RealSense (``camera: realsense``), or None.
+        camera_source: where ``camera_frame`` reads from.
+    """
+
+    def __init__(
+        self,
+        spot: SpotDriver,
+        servos: DualArmServos,
+        camera: RealSenseCamera | None = None,
+        camera_source: str = "realsense",
+    ) -> None:
+        self.spot = spot
+        self.servos = servos
+        self.camera = camera
+        self.camera_source = camera_source
+        self._stop = threading.Event()
+        self._base = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def connect(cls, config: RobotConfig, read_only: bool = False) -> HardwareRobot:
+        """Open every driver of ``config``; ``read_only`` sends nothing (dry run: no lease, no
+        E-Stop, no power, no servo writes).
+
+        Raises:
+            ConfigError: the servo port does not exist (is ``locoharv emulate`` running?).
+            SpotConnectionError, SpotCommandError: Spot cannot be reached or refuses.
+        """
+        overrides = {"port": config.servo_port} if config.servo_port else None
+        bus_config = load_servo_config(config.servos, overrides)
+        if not Path(bus_config.port).exists():
+            raise ConfigError(
+                f"servo bus port {bus_config.port} does not exist: plug in the bus linker, or "
+                "start `locoharv emulate` for the emulated robot"
+            )
+        servos = DualArmServos.from_config(bus_config)
+        camera = None
+        try:
+            spot = SpotDriver(config.spot, read_only=read_only).connect()
+            if config.camera == "realsense":
+                camera = RealSenseCamera(config.realsense).start()
+        except Exception:
+            servos.close()
+            raise
+        return cls(spot, servos, camera, config.camera)
+
+    def close(self) -> None:
+        """Stop and close every driver."""
+        self.stop()
+        self.spot.close()
+        self.servos.close()
+        if self.camera is not None:
+            self.camera.close()
+
+    # ------------------------------------------------------------------ reads
+    def time(self) -> float:
+        """The computer's monotonic clock [s]."""
+        return time.monotonic()
+
+    def joint_positions(self, arm: str) -> NDArray[np.float64]:
+        """Measured joints [rad]: Spot's state for ``spot_arm``, the servos for the others."""
+        if arm == "spot_arm":
+            return self.spot.arm_joint_positions()
+        return self.servos.read_arm(arm)
+
+    def end_effector_position(self, name: str) -> float:
+        """``pincher``/``cage`` close fraction [0, 1], ``roll`` [rad], read from the servos."""
+        if name not in END_EFFECTOR_RANGES_RAD:
+            raise UnknownNameError("end effector", name, tuple(END_EFFECTOR_RANGES_RAD))
+        q = self.servos.read_joints([name])[name]
+        if name == "roll":
+            return q
+        lo, hi = END_EFFECTOR_RANGES_RAD[name]
+        return (q - lo) / (hi - lo)
+
+    def body_pose(self) -> NDArray[np.float64]:
+        """The body in Spot's odometry frame, (4, 4) [m]."""
+        return self.spot.body_pose()
+
+    def camera_frame(self) -> Any:
+        """The latest wrist RGB-D frame, as the twin's ``RgbdFrame`` (segmentation all 0)."""
+        from locoharv.perception.camera_model import PinholeIntrinsics
+        from locoharv.sim.camera import RgbdFrame
+
+        if self.camera_source == "spot_hand":
+            images = self.spot.hand_images()
+            h, w = images.depth.shape
+            k = PinholeIntrinsics(w, h, images.fx, images.fy, images.cx, images.cy)
+            X_W_color = images.X_odom_body @ images.X_body_sensor
+            blank = np.zeros((h, w), dtype=np.int32)
+            return RgbdFrame(
+                images.rgb, images.depth, blank, blank, k, k, X_W_color, X_W_color.copy(),
+                np.eye(4), images.time,
+            )  # fmt: skip
+        if self.camera is None:
+            raise LocoHarvError("no wrist camera configured (robot config: camera: none)")
+        X_M_color, _ = hand_camera_extrinsics()
+        X_WM = self.body_pose() @ arm_chain("spot_arm").fk(self.joint_positions("spot_arm"))
+        return self.camera.frame(X_WM @ X_M_color)
+
+    def lidar_scan(self) -> Any:
+        """Not on hardware yet: the operator localises by eye (and Spot's odometry)."""
+        raise LocoHarvError("the hardware backend has no LiDAR driver; localise by teleoperation")
+
+    # ------------------------------------------------------------------ commands
+    def follow(
+        self, arm: str, trajectory: JointTrajectory, rate_hz: float = 10.0
+    ) -> ExecutionReport:
+        """Stream ``trajectory`` to ``arm`` and wait until it ends (or ``stop``)."""
+        self._stop.clear()
+        if arm == "spot_arm":
+            return self.spot.follow_arm(trajectory, self._stop)
+        return self._follow_servos(arm, trajectory, rate_hz)
+
+    def _follow_servos(
+        self, arm: str, trajectory: JointTrajectory, rate_hz: float
+    ) -> ExecutionReport:
+        stream = trajectory.sample(rate_hz)
+        period = 1.0 / rate_hz
+        t_start = time.monotonic()
+        for k, q in enumerate(stream.positions):
+            self.servos.command_arm(arm, q, period)
+            delay = t_start + (k + 1) * period - time.monotonic()
+            if k + 1 < len(stream.times) and delay > 0 and self._stop.wait(delay):
+                return ExecutionReport(False, k + 1, time.monotonic() - t_start, 0.0, "stopped")
+        goal = stream.positions[-1]
+        deadline = time.monotonic() + SETTLE_TIMEOUT_S
+        while True:
+            error = float(np.abs(self.servos.read_arm(arm) - goal).max())
+            if error < SETTLE_TOLERANCE_RAD or time.monotonic() > deadline:
+                break
+            if self._stop.wait(COMMAND_PERIOD_S / 2):
+                break
+        completed = error < 5 * SETTLE_TOLERANCE_RAD
+        reason = "" if completed else f"{arm} stopped {np.degrees(error):.1f}° short of the goal"
+        return ExecutionReport(
+            completed, len(stream.times), time.monotonic() - t_start, error, reason
+        )
+
+    def command_end_effector(self, name: str, value: float, duration_s: float) -> None:
+        """One MOVE_TIME_WRITE over 80 % of ``duration_s``, then wait the rest [s]."""
+        self._stop.clear()
+        self.servos.command_end_effector(name, value, max(COMMAND_PERIOD_S, 0.8 * duration_s))
+        self._stop.wait(max(0.0, duration_s))
+
+    def command_base(self, vx: float, vy: float, wz: float) -> None:
+        """Body-frame base velocity [m/s, m/s, rad/s]; ``wait`` keeps renewing it."""
+        self._base = (vx, vy, wz)
+        self.spot.command_velocity(vx, vy, wz)
+
+    def wait(self, duration_s: float) -> None:
+        """Let ``duration_s`` [s] pass, renewing a non-zero base velocity (Spot lets a velocity
+        command expire on purpose)."""
+        self._stop.clear()
+        end = time.monotonic() + max(0.0, duration_s)
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            if self._stop.wait(min(left, BASE_RENEW_S)):
+                return
+            if any(v != 0.0 for v in self._base) and end - time.monotonic() > 0:
+                self.spot.command_velocity(*self._base)
+
+    def stop(self) -> None:
+        """Stop everything now (base, Spot arm, every servo); ends a running follow or wait."""
+        self._stop.set()
+        self._base = (0.0, 0.0, 0.0)
+        self.spot.stop()
+        try:
+            self.servos.stop()
+        except Exception:  # a stop must reach Spot even when the bus is gone
+            log.exception("servo bus stop failed")

@@ -1,0 +1,135 @@
+"""``locoharv harvest --backend hardware``: one harvest on the real robot (or the emulated one).
+
+The mission is the twin's (``mission.state_machine.Mission``) over :class:`HardwareRobot` inside
+the safety layer; the planner plans over the robot's own model (no world: the collision checker
+sees the robot and the floor). Without a camera pipeline here, the fruit's position comes from
+the command line (``--target X,Y,Z`` in the body frame at the start, [m]) through
+:class:`BodyFrameTargetLocator`: it stands in for perception and reports the fruit where it was
+given, fixed in the odometry frame. Nobody sits at a console, so :class:`UnattendedOperator`
+leaves the robot where it stands and answers a prompt by giving up on the fruit.
+
+Outputs in ``out``: ``commands.jsonl`` (the safety layer's log of every command exactly as it
+left, or would have left with ``--dry-run``) and ``mission.json`` (the mission's log, outcomes,
+and the driver feedback read at the end).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from locoharv.drivers.hardware import HardwareRobot, load_robot_config
+from locoharv.mission.locator import FruitEstimate
+from locoharv.mission.operator import Prompt, Reaction, TargetHint
+from locoharv.mission.robot import Robot
+from locoharv.mission.safety import SafeRobot
+from locoharv.mission.state_machine import Mission, MissionConfig
+
+__all__ = ["BodyFrameTargetLocator", "UnattendedOperator", "run_hardware_harvest"]
+
+log = logging.getLogger(__name__)
+
+# The fruit given on the command line: a Hass avocado's nominal length [m], hanging (axis up).
+TARGET_LENGTH_M = 0.10
+
+
+class BodyFrameTargetLocator:
+    """A fruit at ``target_B`` in the body frame at the first call, fixed in W from then on."""
+
+    def __init__(self, target_B: ArrayLike) -> None:
+        self.target_B = np.asarray(target_B, dtype=float).reshape(3)
+        self._center_W: NDArray[np.float64] | None = None
+
+    def locate(self, robot: Robot) -> list[FruitEstimate]:
+        """The one fruit, in W."""
+        if self._center_W is None:
+            X_WB = np.asarray(robot.body_pose(), dtype=float)
+            self._center_W = X_WB[:3, :3] @ self.target_B + X_WB[:3, 3]
+        axis = np.array([0.0, 0.0, 1.0])
+        return [
+            FruitEstimate(self._center_W.copy(), axis, TARGET_LENGTH_M, 1.0, "target", robot.time())
+        ]
+
+
+@dataclass
+class UnattendedOperator:
+    """No one at the console: the robot stays where it was placed; a prompt ends the attempt."""
+
+    prompts: int = 0
+
+    def drive_to_standoff(self, robot: Robot, hint: TargetHint | None) -> None:
+        """Nothing to drive: the robot was placed in front of the fruit by hand."""
+
+    def on_prompt(self, robot: Robot, prompt: Prompt) -> Reaction:
+        """Log the prompt and give up on this fruit."""
+        self.prompts += 1
+        log.warning("operator prompt (unattended, giving up): %s", prompt.message)
+        return Reaction.give_up()
+
+
+def _feedback(robot: HardwareRobot) -> dict[str, Any]:
+    """What the drivers read back at the end of the run."""
+    out: dict[str, Any] = {}
+    try:
+        for arm in ("spot_arm", "left_arm", "right_arm"):
+            out[arm] = [round(float(v), 5) for v in robot.joint_positions(arm)]
+        for name in ("pincher", "cage", "roll"):
+            out[name] = round(float(robot.end_effector_position(name)), 5)
+        out["body_pose"] = np.round(robot.body_pose(), 5).tolist()
+        out["servo_health"] = {
+            str(k): [round(v, 2), round(t, 1)] for k, (v, t) in robot.servos.read_health().items()
+        }
+    except Exception as exc:  # the feedback is a report; its failure is reported, not raised
+        out["error"] = str(exc)
+    return out
+
+
+def run_hardware_harvest(
+    robot_config: str | Path,
+    target_B: ArrayLike,
+    out: str | Path,
+    dry_run: bool = False,
+    attempts: int = 1,
+) -> dict[str, Any]:
+    """Harvest the fruit at ``target_B`` [m] (body frame) with the robot of ``robot_config``.
+
+    Returns:
+        The content of ``mission.json``.
+    """
+    from locoharv.planning.planner import TriManualPlanner
+    from locoharv.robot.model import robot_spec
+
+    config = load_robot_config(robot_config)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = HardwareRobot.connect(config, read_only=dry_run)
+    try:
+        planner = TriManualPlanner(robot_spec().compile())
+        locator = BodyFrameTargetLocator(target_B)
+        operator = UnattendedOperator()
+        mission_config = MissionConfig(attempts_per_fruit=attempts, relocate="pinch")
+        with (
+            open(out / "commands.jsonl", "w", encoding="utf-8") as command_log,
+            SafeRobot(robot, dry_run=dry_run, log=command_log) as safe,
+        ):
+            mission = Mission(safe, planner, locator, operator, mission_config)
+            result = mission.run(None)
+        summary = {
+            "robot_config": str(robot_config),
+            "target_B": [float(v) for v in np.asarray(target_B, dtype=float)],
+            "dry_run": dry_run,
+            "outcomes": [o.value for o in result.outcomes],
+            "attempts": [a.to_dict() for a in result.attempts],
+            "log": result.log,
+            "feedback": _feedback(robot),
+        }
+    finally:
+        robot.close()
+    (out / "mission.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return summary
