@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Debian packages LocoHarv needs: EGL and Mesa's software renderer for MuJoCo's offscreen
 # rendering on the CPU, and Chromium for the operator console's browser tests (Playwright drives
-# /usr/bin/chromium; it never downloads a browser). Installs only what is missing (needs root or
-# sudo).
+# /usr/bin/chromium; it never downloads a browser), and libusb for pyrealsense2. Installs only
+# what is missing (needs root or sudo).
 set -euo pipefail
-packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium)
+packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium libusb-1.0-0)
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
