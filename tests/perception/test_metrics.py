@@ -55,3 +55,27 @@ def test_ignored_truth_neither_misses_nor_false_positives() -> None:
     assert ap["recall"] == pytest.approx(1.0)
     ap = mask_ap([match_frame(truth, np.array([0.9, 0.8]), truth, ignore=np.array([False, True]))])
     assert ap["map50"] == pytest.approx(1.0)
+
+
+def test_detecting_ignored_truth_is_not_a_false_positive_at_any_threshold() -> None:
+    """A detection of an ignored fruit is dropped from the ranking at every IoU threshold
+    where it matches it, and still a false positive where it matches nothing."""
+    truth = np.stack([_disc(60, 80, 20, 30, 8), _disc(60, 80, 55, 30, 10)])
+    ignored_hit = _disc(60, 80, 56, 30, 10)  # IoU ≈ 0.9 with the ignored fruit
+    pred = np.stack([ignored_hit, truth[0]])
+    m = match_frame(pred, np.array([0.95, 0.5]), truth, ignore=np.array([False, True]))
+    assert not m.ranked[0, 0] and m.ranked[-1, 0]  # ignored at IoU 0.5, unmatched at 0.95
+    assert m.matched_truth.tolist() == [1, 0]
+    ap = mask_ap([m])
+    assert ap["map50"] == pytest.approx(1.0)
+    assert ap["recall"] == pytest.approx(1.0)
+
+
+def test_counted_truth_is_matched_before_ignored_truth() -> None:
+    """As COCO: a detection overlapping a counted and an ignored fruit takes the counted one
+    even when it overlaps the ignored one more."""
+    truth = np.stack([_disc(60, 80, 30, 30, 10), _disc(60, 80, 36, 30, 10)])
+    pred = _disc(60, 80, 34, 30, 10)[None]  # IoU 0.66 with the first, 0.8 with the second
+    m = match_frame(pred, np.array([0.9]), truth, ignore=np.array([False, True]))
+    assert m.matched_truth.tolist() == [0]
+    assert mask_ap([m])["recall"] == pytest.approx(1.0)

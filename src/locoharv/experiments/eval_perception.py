@@ -4,12 +4,17 @@ Evaluation renders fresh frames with the dataset generator (``render_sample``) f
 shipped model never saw, runs detector + pose pipeline, and scores them against the twin's
 truth:
 
-- masks: COCO mask mAP50 and mAP50-95, recall at IoU 0.5 (instances under 30 px or cut by the
-  image border are ignored, as in the training labels);
-- poses, for fruit 0.3-1.0 m from the camera and at least half visible (visible pixels over the
-  silhouette of the unoccluded spheroid): position error of the corrected centre (and of the
-  paper's plain centroid) against the true centre — the midpoint of the fruit's long axis, the
-  planner's target — and the angle between estimated and true long axes.
+- the targets hold for *target fruit*: 0.3-1.0 m from the camera, at least half visible
+  (visible pixels over the silhouette of the unoccluded spheroid), not cut by the image border
+  and at least 30 px;
+- masks: COCO mask mAP50 and mAP50-95, recall at IoU 0.5, over target fruit. Every other fruit
+  in view is "ignore" truth (COCO's crowd/area-range rule): missing it costs nothing and
+  detecting it is neither a true nor a false positive. The same scores over every labelled
+  fruit (all but tiny or border-cut ones, as in the training labels) are reported as
+  ``all_fruit``;
+- poses, for the target fruit matched by a detection: position error of the corrected centre
+  (and of the paper's plain centroid) against the true centre — the midpoint of the fruit's
+  long axis, the planner's target — and the angle between estimated and true long axes.
 """
 
 from __future__ import annotations
@@ -106,6 +111,17 @@ def _truth(frame: RgbdFrame, info: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _is_target(t: dict[str, Any]) -> bool:
+    """A fruit the targets are stated for (module docstring)."""
+    dist = float(np.linalg.norm(t["center"]))
+    return bool(
+        DISTANCE_RANGE_M[0] <= dist <= DISTANCE_RANGE_M[1]
+        and t["visible_fraction"] >= MIN_VISIBLE_FRACTION
+        and not t["truncated"]
+        and t["pixels"] >= MIN_INSTANCE_PX
+    )
+
+
 def evaluate_perception(
     detector: Detector,
     images: int = 200,
@@ -116,6 +132,7 @@ def evaluate_perception(
     """Score detector + pose pipeline on ``images`` fresh twin frames (module docstring)."""
     cfg = RandomizationConfig()
     frames: list[FrameMatches] = []
+    frames_all: list[FrameMatches] = []
     pos_err: list[float] = []
     centroid_err: list[float] = []
     axis_err: list[float] = []
@@ -135,23 +152,18 @@ def evaluate_perception(
             if truth
             else np.zeros((0, *frame.segmentation.shape), bool)
         )
-        ignore = np.array(
+        target = np.array([_is_target(t) for t in truth], dtype=bool)
+        m = match_frame(det.masks, det.scores, t_masks, ~target)
+        frames.append(m)
+        labelled = np.array(
             [t["pixels"] < MIN_INSTANCE_PX or t["truncated"] for t in truth], dtype=bool
         )
-        m = match_frame(det.masks, det.scores, t_masks, ignore)
-        frames.append(m)
+        frames_all.append(match_frame(det.masks, det.scores, t_masks, labelled))
         by_detection = {f.detection: f for f in out.result.fruits}
         for d, j in enumerate(m.matched_truth):
-            if j < 0 or d not in by_detection:
+            if j < 0 or d not in by_detection or not target[j]:
                 continue
             t = truth[j]
-            dist = float(np.linalg.norm(t["center"]))
-            if not (
-                DISTANCE_RANGE_M[0] <= dist <= DISTANCE_RANGE_M[1]
-                and t["visible_fraction"] >= MIN_VISIBLE_FRACTION
-                and not t["truncated"]
-            ):
-                continue
             fruit = by_detection[d]
             pos_err.append(
                 1e3
@@ -166,6 +178,7 @@ def evaluate_perception(
         if progress:
             progress(i + 1, images)
     ap = mask_ap(frames)
+    ap_all = mask_ap(frames_all)
 
     def q(values: list[float], p: float) -> float:
         return float(np.percentile(values, p)) if values else float("nan")
@@ -182,6 +195,18 @@ def evaluate_perception(
         "paper_centroid_error_mm": {"median": q(centroid_err, 50), "p90": q(centroid_err, 90)},
         "fruit_evaluated": evaluated,
         "truth_instances": sum(f.n_truth for f in frames),
+        "target_filter": {
+            "distance_m": list(DISTANCE_RANGE_M),
+            "min_visible_fraction": MIN_VISIBLE_FRACTION,
+            "min_pixels": MIN_INSTANCE_PX,
+            "border_cut": "ignored",
+        },
+        "all_fruit": {
+            "mask_map50": ap_all["map50"],
+            "mask_map50_95": ap_all["map50_95"],
+            "recall": ap_all["recall"],
+            "truth_instances": sum(f.n_truth for f in frames_all),
+        },
         "seconds": time.perf_counter() - t0,
     }
 

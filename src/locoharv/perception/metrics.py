@@ -40,13 +40,19 @@ class FrameMatches:
 
     Attributes:
         scores: detection scores ``(k,)``.
-        true_positive: ``(len(IOU_THRESHOLDS), k)`` whether each detection matched.
-        matched_truth: ``(k,)`` index of the true mask matched at IoU 0.5, or −1.
+        true_positive: ``(len(IOU_THRESHOLDS), k)`` whether each detection matched counted
+            truth.
+        ranked: ``(len(IOU_THRESHOLDS), k)`` whether each detection enters the ranking at that
+            threshold: False where it matched only ignored truth (neither true nor false
+            positive).
+        matched_truth: ``(k,)`` index of the true mask matched at IoU 0.5 (counted or ignored),
+            or −1.
         n_truth: number of ground-truth instances that count (not ``ignore``).
     """
 
     scores: NDArray[np.float64]
     true_positive: NDArray[np.bool_]
+    ranked: NDArray[np.bool_]
     matched_truth: NDArray[np.intp]
     n_truth: int
 
@@ -57,39 +63,46 @@ def match_frame(
     truth_masks: NDArray[np.bool_],
     ignore: NDArray[np.bool_] | None = None,
 ) -> FrameMatches:
-    """Greedy COCO matching, highest score first; truth marked ``ignore`` (e.g. tiny or cut
-    instances) neither counts as missed nor makes a matching detection a false positive."""
-    scores = np.asarray(scores, dtype=float)
-    order = np.argsort(-scores, kind="stable")
+    """Greedy COCO matching, highest score first, at every IoU threshold.
+
+    As COCO's evaluator: a detection takes the not-yet-matched counted truth it overlaps most
+    (IoU ≥ t); only if there is none may it take an ignored one (e.g. a tiny, cut, far or
+    mostly hidden fruit), and then it is dropped from the ranking at that threshold: ignored
+    truth neither counts as missed nor makes a detection of it a false positive.
+    """
+    score_values: NDArray[np.float64] = np.asarray(scores, dtype=np.float64)
+    order = np.argsort(-score_values, kind="stable")
     ious = mask_iou(pred_masks[order], truth_masks)
-    ignore = np.zeros(len(truth_masks), dtype=bool) if ignore is None else np.asarray(ignore)
+    m = len(truth_masks)
+    ignore = np.zeros(m, dtype=bool) if ignore is None else np.asarray(ignore, dtype=bool)
     k = len(order)
-    tp = np.zeros((len(IOU_THRESHOLDS), k), dtype=bool)
-    keep = np.ones((len(IOU_THRESHOLDS), k), dtype=bool)
+    n_thr = len(IOU_THRESHOLDS)
+    tp = np.zeros((n_thr, k), dtype=bool)
+    ranked = np.ones((n_thr, k), dtype=bool)
     matched = np.full(k, -1, dtype=np.intp)
-    for t, thr in enumerate(IOU_THRESHOLDS):
-        taken = np.zeros(len(truth_masks), dtype=bool)
-        for d in range(k):
-            if len(truth_masks) == 0:
-                break
-            cand = np.where(~taken, ious[d], -1.0)
-            j = int(np.argmax(cand))
-            if cand[j] >= thr:
+    if m:
+        for t, thr in enumerate(IOU_THRESHOLDS):
+            taken = np.zeros(m, dtype=bool)
+            for d in range(k):
+                j = -1
+                for pool in (~ignore, ignore):  # counted truth first, then ignored truth
+                    cand = np.where(pool & ~taken, ious[d], -1.0)
+                    best = int(np.argmax(cand))
+                    if cand[best] >= thr:
+                        j = best
+                        break
+                if j < 0:
+                    continue  # a false positive at this threshold
                 taken[j] = True
                 if ignore[j]:
-                    keep[t, d] = False  # a match to an ignored instance counts for nothing
+                    ranked[t, d] = False
                 else:
                     tp[t, d] = True
-                    if t == 0:
-                        matched[d] = j
-    # Detections that only matched ignored truth are dropped from the ranking at that threshold;
-    # keep the simple case: mark them as non-TP but not ranked (score -inf).
-    s = scores[order].copy()
+                if t == 0:
+                    matched[d] = j
     inv = np.argsort(order)
-    kept = keep.all(axis=0)
-    s[~kept] = -np.inf
     return FrameMatches(
-        np.asarray(s[inv], dtype=np.float64), tp[:, inv], matched[inv], int((~ignore).sum())
+        score_values, tp[:, inv], ranked[:, inv], matched[inv], int((~ignore).sum())
     )
 
 
@@ -99,24 +112,23 @@ def mask_ap(frames: Sequence[FrameMatches]) -> dict[str, float]:
     n_truth = sum(f.n_truth for f in frames)
     if n_truth == 0:
         return {"map50": float("nan"), "map50_95": float("nan"), "recall": float("nan")}
-    scores = np.concatenate([f.scores for f in frames]) if frames else np.zeros(0)
-    tps = (
-        np.concatenate([f.true_positive for f in frames], axis=1)
-        if frames
-        else np.zeros((len(IOU_THRESHOLDS), 0), dtype=bool)
-    )
-    valid = np.isfinite(scores)
-    scores, tps = scores[valid], tps[:, valid]
+    scores = np.concatenate([f.scores for f in frames])
+    tps = np.concatenate([f.true_positive for f in frames], axis=1)
+    ranked = np.concatenate([f.ranked for f in frames], axis=1)
     order = np.argsort(-scores, kind="stable")
-    tps = tps[:, order]
+    tps, ranked = tps[:, order], ranked[:, order]
     aps = []
     for t in range(len(IOU_THRESHOLDS)):
-        tp = np.cumsum(tps[t])
-        fp = np.cumsum(~tps[t])
+        hit = tps[t][ranked[t]]
+        if hit.size == 0:
+            aps.append(0.0)
+            continue
+        tp = np.cumsum(hit)
+        fp = np.cumsum(~hit)
         recall = tp / n_truth
         precision = tp / np.maximum(tp + fp, 1)
         # Monotone precision envelope, sampled at 101 recall points.
-        envelope = np.maximum.accumulate(precision[::-1])[::-1] if len(precision) else precision
+        envelope = np.maximum.accumulate(precision[::-1])[::-1]
         idx = np.searchsorted(recall, _RECALL_POINTS, side="left")
         sampled = np.where(idx < len(envelope), envelope[np.minimum(idx, len(envelope) - 1)], 0.0)
         aps.append(float(np.mean(sampled)))
