@@ -15,6 +15,15 @@ The shipped model (``perception/models/fruit_yolov8n_seg.onnx``) was made by::
     train_detector("data/train500/dataset.yaml", epochs=40, imgsz=320, out="runs/detector",
                    heldout_yaml="data/heldout200/dataset.yaml")
 
+and, as a second stage, continued from that run's checkpoint on more data (a third seed)::
+
+    generate_dataset(images=700, seed=2, out="data/train700s2")
+    train_detector(["data/train500/dataset.yaml", "data/train700s2/dataset.yaml"], epochs=E,
+                   out="runs/detector_stage2", heldout_yaml="data/heldout200/dataset.yaml",
+                   init_weights="runs/detector/train/weights/last.pt")
+
+(the stage-2 epochs and all other arguments are recorded in the shipped ``train_config.yaml``).
+
 It runs fully offline: no pretrained weights (the network is built from ``yolov8n-seg.yaml``),
 ``YOLO_OFFLINE=1``, and ``YOLO_CONFIG_DIR`` pointing at a folder that holds the ``Arial.ttf``
 ultralytics wants for its plots (any TTF; matplotlib's DejaVu Sans is copied there).
@@ -27,6 +36,7 @@ import logging
 import os
 import shutil
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +47,14 @@ from numpy.typing import NDArray
 
 from locoharv.errors import MissingExtraError
 
-__all__ = ["TrainConfig", "TrainResult", "evaluate_onnx", "export_onnx", "train_detector"]
+__all__ = [
+    "TrainConfig",
+    "TrainResult",
+    "evaluate_onnx",
+    "export_onnx",
+    "merge_datasets",
+    "train_detector",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -160,27 +177,69 @@ def export_onnx(
     return out
 
 
+def merge_datasets(data_yamls: Sequence[str | Path], out: str | Path) -> Path:
+    """One ultralytics data file training on the train splits of several generated datasets
+    and validating on their val splits (ultralytics takes lists of image folders).
+
+    Args:
+        data_yamls: ``dataset.yaml`` files from
+            :func:`locoharv.experiments.dataset.generate_dataset`, one class (avocado) each.
+        out: the merged ``dataset.yaml`` to write.
+
+    Returns:
+        ``out``.
+    """
+    train: list[str] = []
+    val: list[str] = []
+    names: Any = None
+    for data_yaml in data_yamls:
+        path = Path(data_yaml).resolve()
+        data = yaml.safe_load(path.read_text())
+        root = Path(data.get("path", path.parent))
+        train.append(str(root / data["train"]))
+        val.append(str(root / data["val"]))
+        names = names or data["names"]
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    merged = {
+        "train": train,
+        "val": val,
+        "names": names,
+        "merged_from": [str(p) for p in data_yamls],
+    }
+    out.write_text(yaml.safe_dump(merged, sort_keys=False))
+    return out
+
+
 def train_detector(
-    data_yaml: str | Path,
+    data_yaml: str | Path | Sequence[str | Path],
     epochs: int = 40,
     imgsz: int = 320,
     out: str | Path = "runs/detector",
     heldout_yaml: str | Path | None = None,
     config: TrainConfig | None = None,
+    init_weights: str | Path | None = None,
 ) -> TrainResult:
-    """Train YOLOv8n-seg from scratch on a generated dataset, validate it, export it to ONNX.
+    """Train YOLOv8n-seg on generated data, validate it, export it to ONNX.
+
+    From scratch by default; with ``init_weights`` the network starts from one of our own
+    earlier checkpoints (a second training stage, e.g. on more data) instead of random weights.
+    No downloaded weights are ever used.
 
     Writes into ``out``: the ultralytics run (``train/``, with ``weights/best.pt`` and
     ``args.yaml``), the ONNX model, ``train_config.yaml`` (every training argument) and
     ``metrics.json`` (the dataset's val split, and ``heldout`` if given).
 
     Args:
-        data_yaml: ``dataset.yaml`` from :func:`locoharv.experiments.dataset.generate_dataset`.
+        data_yaml: ``dataset.yaml`` from :func:`locoharv.experiments.dataset.generate_dataset`,
+            or several, merged by :func:`merge_datasets` into ``out/dataset.yaml``.
         epochs: training epochs.
         imgsz: training image size (square mosaic side) [px]; run the model at the same scale.
         out: output directory.
         heldout_yaml: a second dataset from seeds never used in training, validated at the end.
         config: further settings.
+        init_weights: an ultralytics ``.pt`` checkpoint of this network to start from (passed
+            as ultralytics' ``pretrained``); None trains from scratch.
 
     Returns:
         Paths of the checkpoint and the ONNX model, and the metrics.
@@ -192,20 +251,29 @@ def train_detector(
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if isinstance(data_yaml, (str, Path)):
+        data = Path(data_yaml).resolve()
+    elif len(data_yaml) == 1:
+        data = Path(data_yaml[0]).resolve()
+    else:
+        data = merge_datasets(data_yaml, out / "dataset.yaml").resolve()
+    if init_weights is not None and not Path(init_weights).is_file():
+        raise FileNotFoundError(f"no checkpoint at {init_weights} (--init-weights)")
     ultralytics = _import_ultralytics(out)
     import torch
 
     torch.set_num_threads(cfg.threads)
     model = ultralytics.YOLO(cfg.model)
     train_args: dict[str, Any] = {
-        "data": str(Path(data_yaml).resolve()),
+        "data": str(data),
         "epochs": epochs,
         "imgsz": imgsz,
         "batch": cfg.batch,
         "workers": cfg.workers,
         "device": "cpu",
         "amp": False,
-        "pretrained": False,
+        # False: random initialisation; a path: start from that checkpoint's weights.
+        "pretrained": str(Path(init_weights).resolve()) if init_weights is not None else False,
         "seed": cfg.seed,
         "deterministic": True,
         "close_mosaic": cfg.close_mosaic,
@@ -216,7 +284,14 @@ def train_detector(
         "plots": False,
         "verbose": False,
     }
-    logger.info("training %s for %d epochs at %d px on %s", cfg.model, epochs, imgsz, data_yaml)
+    logger.info(
+        "training %s for %d epochs at %d px on %s from %s",
+        cfg.model,
+        epochs,
+        imgsz,
+        data,
+        init_weights or "scratch",
+    )
     model.train(**train_args)
     run_dir = out / "train"
     weights = run_dir / "weights" / "best.pt"
