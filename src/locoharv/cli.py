@@ -416,16 +416,34 @@ def cmd_eval_perception(args: argparse.Namespace) -> int:
 def cmd_bench_perception(args: argparse.Namespace) -> int:
     _single_thread_blas()
     _use_offscreen_gl()
-    from locoharv.experiments.eval_perception import benchmark_perception
+    from rich.table import Table
 
-    result = benchmark_perception(_detector(args.model), frames=args.frames)
+    from locoharv.experiments.eval_perception import benchmark_perception, ultralytics_reference
+
+    detector = _detector(args.model)
+    reference, note = ultralytics_reference(detector)
+    result = benchmark_perception(detector, frames=args.frames, ultralytics_model=reference)
+    if note:
+        result["ultralytics_note"] = note
     if args.json:
         write_json(args.json, result)
-    _console().print(
-        f"detector {result['detector_ms']:.1f} ms + pipeline "
-        f"{result['pipeline_ms']:.1f} ms = {result['total_ms']:.1f} ms per "
-        f"640x480 RGB-D frame (median of {args.frames}; goal total <= 40 ms)"
-    )
+    table = Table(title=f"bench perception (640x480 RGB-D, median of {args.frames}, 1 thread)")
+    for col in ("stage", "ms", "goal"):
+        table.add_column(col, justify="left" if col == "stage" else "right")
+    table.add_row("detector (ONNX + NumPy decode)", f"{result['detector_ms']:.1f}", "")
+    table.add_row("pipeline (after the network)", f"{result['pipeline_ms']:.1f}", "")
+    table.add_row("total", f"{result['total_ms']:.1f}", "<= 40")
+    if "ultralytics_ms" in result:
+        table.add_row(
+            "ultralytics torch predict, same model", f"{result['ultralytics_ms']:.1f}", ""
+        )
+        table.add_row(
+            "detector speed-up vs ultralytics", f"{result['speedup_vs_ultralytics']:.1f}x", ""
+        )
+    console = _console()
+    console.print(table)
+    if note:
+        console.print(note, markup=False)  # "[train]" is not a style tag
     return 0
 
 

@@ -126,6 +126,48 @@ def test_occlusion_nearest_wins_and_holes_stay_empty() -> None:
     assert (hole == 0).mean() > 0.5  # the holes stay empty (no hole filling across them)
 
 
+@pytest.mark.parametrize("interpolation", ["plane", "nearest"])
+def test_alignment_in_boxes_equals_the_full_frame_there(interpolation: str) -> None:
+    """Only the depth pixels that can land in the boxes are splatted: inside them the result
+    is the full-frame alignment bit for bit (occlusion edges, holes, a tilted wall), outside
+    them 0; the same holds for the rotated, different-resolution imager pair."""
+    rng = np.random.default_rng(3)
+    boxes = [(250, 140, 420, 330), (60, 300, 230, 420), (0, 0, 60, 50), (600, 440, 639, 479)]
+    for camera in (CAMERA, _rotated_camera()):
+        h, w = camera.depth.shape
+        v, u = np.mgrid[0:h, 0:w]
+        depth = (1.5 + 0.0015 * u + 0.01 * rng.standard_normal((h, w))).astype(np.float32)
+        depth[150:300, 250:400] = 0.35  # a near object: occlusion edges and parallax shadows
+        depth[320:380, 80:200] = 0.8 + 0.002 * (v[320:380, 80:200] - 320)
+        depth[200:210, 300:320] = np.nan
+        depth[0:40, :] = 0.0
+        args = (depth, camera.depth, camera.color, camera.X_color_depth, camera.color.shape)
+        full = align_depth_to_color(*args, interpolation=interpolation)  # type: ignore[arg-type]
+        roi = align_depth_to_color(
+            *args,
+            interpolation=interpolation,  # type: ignore[arg-type]
+            color_boxes=boxes,
+        )
+        inside = np.zeros(full.shape, bool)
+        for u0, v0, u1, v1 in boxes:
+            inside[v0 : v1 + 1, u0 : u1 + 1] = True
+        assert (full[inside] > 0).mean() > 0.5
+        np.testing.assert_array_equal(roi[inside], full[inside])
+        assert not roi[~inside].any()
+
+
+def _rotated_camera() -> RgbdCameraModel:
+    """An 848 × 480 depth imager, rotated 3° about y and 2° about x."""
+    a, b = np.radians(3.0), np.radians(2.0)
+    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    X = np.eye(4)
+    X[:3, :3] = Ry @ Rx
+    X[:3, 3] = (0.015, -0.004, 0.002)
+    depth = PinholeIntrinsics(848, 480, 420.0, 421.0, 425.0, 238.0)
+    return RgbdCameraModel(CAMERA.color, depth, X)
+
+
 def test_alignment_of_empty_and_invalid_depth() -> None:
     for depth in (np.zeros((480, 640)), np.full((480, 640), np.nan), -np.ones((480, 640))):
         out = align_depth_to_color(

@@ -339,3 +339,13 @@ def test_twin_frame_with_ground_truth_masks() -> None:
     assert err_corr < 0.005
     assert axis_err < 10.0
     assert err_paper > err_corr
+
+
+def test_partial_sort_percentiles_equal_numpys() -> None:
+    from locoharv.perception.pose import _percentiles
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 10, 1001):
+        x = rng.normal(size=n)
+        for q in ((0.5, 99.5), (2.0,), (0.0, 100.0), (50.0,)):
+            np.testing.assert_allclose(_percentiles(x, q), np.percentile(x, q), atol=1e-12)

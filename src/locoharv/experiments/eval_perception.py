@@ -37,7 +37,13 @@ from locoharv.perception.metrics import FrameMatches, mask_ap, match_frame
 from locoharv.perception.pipeline import FruitPerception
 from locoharv.sim.camera import RgbdFrame
 
-__all__ = ["OracleDetector", "benchmark_perception", "camera_model_of", "evaluate_perception"]
+__all__ = [
+    "OracleDetector",
+    "benchmark_perception",
+    "camera_model_of",
+    "evaluate_perception",
+    "ultralytics_reference",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -211,26 +217,82 @@ def evaluate_perception(
     }
 
 
+def ultralytics_reference(detector: Detector) -> tuple[Any | None, str]:
+    """ultralytics' torch inference of the detector's own ONNX model, for the benchmark.
+
+    Returns:
+        (the ``ultralytics.YOLO`` model, "") when the ``train`` extra is installed and the
+        detector is an :class:`~locoharv.perception.detector.OnnxSegmenter`; else (None, why).
+    """
+    from locoharv.errors import MissingExtraError
+    from locoharv.perception.detector import OnnxSegmenter
+
+    if not isinstance(detector, OnnxSegmenter):
+        return None, "no ultralytics comparison: the detector is not an ONNX model"
+    try:
+        from locoharv.experiments.train_detector import ultralytics_from_onnx
+
+        return ultralytics_from_onnx(detector.model_path), ""
+    except MissingExtraError as exc:
+        return None, f"no ultralytics comparison: {exc}"
+
+
 def benchmark_perception(
-    detector: Detector, frames: int = 100, seed: int = 7, distinct: int = 10
+    detector: Detector,
+    frames: int = 100,
+    seed: int = 7,
+    distinct: int = 10,
+    ultralytics_model: Any | None = None,
 ) -> dict[str, Any]:
     """Median ``detector_ms``, ``pipeline_ms`` and ``total_ms`` per 640×480 RGB-D frame, over
-    ``frames`` runs cycling through ``distinct`` rendered frames (orchard and lab)."""
+    ``frames`` runs cycling through ``distinct`` rendered frames (orchard and lab).
+
+    With ``ultralytics_model`` (:func:`ultralytics_reference`: the same network in torch),
+    each frame is also run through ultralytics' own predictor (letterbox, torch forward on one
+    thread, NMS, masks at the frame size as ``retina_masks=True``, at the detector's input size,
+    confidence and IoU) in the same loop, and ``ultralytics_ms`` (its median) and
+    ``speedup_vs_ultralytics`` (``ultralytics_ms`` / ``detector_ms``) are reported.
+    """
     cfg = RandomizationConfig()
     samples = [render_sample(("orchard", "lab")[i % 2], seed, i, cfg)[0] for i in range(distinct)]
-    det_ms, pipe_ms, total_ms = [], [], []
+    det_ms, pipe_ms, total_ms, ul_ms = [], [], [], []
+    predict: Callable[[NDArray[np.uint8]], Any] | None = None
+    if ultralytics_model is not None:
+        import torch
+
+        torch.set_num_threads(1)
+        hw = list(getattr(detector, "input_hw", (256, 320)))
+        conf = float(getattr(detector, "conf", 0.25))
+        iou = float(getattr(detector, "iou", 0.5))
+
+        def predict(rgb: NDArray[np.uint8]) -> Any:
+            bgr = np.ascontiguousarray(rgb[..., ::-1])  # ultralytics takes OpenCV's BGR
+            return ultralytics_model.predict(
+                bgr, imgsz=hw, conf=conf, iou=iou, retina_masks=True, device="cpu", verbose=False
+            )
+
     for k in range(frames + 3):
         frame = samples[k % distinct]
         out = FruitPerception(detector, camera_model_of(frame))(frame.rgb, frame.depth)
-        if k < 3:  # warm-up: allocations, onnxruntime's first runs
+        t_ul = 0.0
+        if predict is not None:
+            t0 = time.perf_counter()
+            predict(frame.rgb)
+            t_ul = 1e3 * (time.perf_counter() - t0)
+        if k < 3:  # warm-up: allocations, onnxruntime's and torch's first runs
             continue
         det_ms.append(out.detector_ms)
         pipe_ms.append(out.pipeline_ms)
         total_ms.append(out.total_ms)
-    return {
+        ul_ms.append(t_ul)
+    result: dict[str, Any] = {
         "frames": frames,
         "detector_ms": statistics.median(det_ms),
         "pipeline_ms": statistics.median(pipe_ms),
         "total_ms": statistics.median(total_ms),
         "image_size": [int(samples[0].rgb.shape[1]), int(samples[0].rgb.shape[0])],
     }
+    if predict is not None:
+        result["ultralytics_ms"] = statistics.median(ul_ms)
+        result["speedup_vs_ultralytics"] = result["ultralytics_ms"] / result["detector_ms"]
+    return result

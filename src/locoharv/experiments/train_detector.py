@@ -54,6 +54,7 @@ __all__ = [
     "export_onnx",
     "merge_datasets",
     "train_detector",
+    "ultralytics_from_onnx",
 ]
 
 logger = logging.getLogger(__name__)
@@ -209,6 +210,91 @@ def merge_datasets(data_yamls: Sequence[str | Path], out: str | Path) -> Path:
     }
     out.write_text(yaml.safe_dump(merged, sort_keys=False))
     return out
+
+
+# Architectures tried, in order, when rebuilding a torch network from an ONNX export.
+_SEG_YAMLS = tuple(f"yolov8{scale}-seg.yaml" for scale in "nsmlx")
+
+
+def ultralytics_from_onnx(onnx_path: str | Path, tolerance: float = 1e-3) -> Any:
+    """ultralytics' own torch model with exactly the weights of a YOLOv8-seg ONNX export.
+
+    The export holds the fused network (every convolution with its batch norm folded in) under
+    ultralytics' parameter names. The architecture is rebuilt from ultralytics' YAML (n, s, m, l
+    or x: the first whose fused parameters have the export's names and shapes), fused, and
+    loaded with the ONNX initializers; both are then run on one random input and must agree
+    (``tolerance`` relative to the largest output), so a comparison of the two runtimes is a
+    comparison of the same model. Used by ``locoharv bench perception``; needs no ``.pt`` file.
+
+    Call it before MuJoCo renders anything in the process: torchvision's import loads triton,
+    whose bundled LLVM crashes (segmentation fault) once Mesa's llvmpipe is loaded for EGL.
+
+    Args:
+        onnx_path: a YOLOv8-seg ONNX export (e.g. the shipped model).
+        tolerance: largest allowed |torch − onnxruntime| over max |onnxruntime| [-].
+
+    Returns:
+        An ``ultralytics.YOLO`` wrapping the rebuilt network (``.predict`` runs it).
+
+    Raises:
+        MissingExtraError: ultralytics, torch or onnx (the ``train`` extra) is missing.
+        DetectorModelError: no architecture matches, or the outputs disagree.
+    """
+    import ast
+    import tempfile
+
+    from locoharv.perception.detector import DetectorModelError
+
+    ultralytics = _import_ultralytics(Path(tempfile.gettempdir()) / "locoharv-ultralytics")
+    try:
+        import onnx
+        import torch
+        import torchvision  # noqa: F401  (its import loads triton, see below)
+        from onnx import numpy_helper
+    except ImportError as exc:
+        raise MissingExtraError(getattr(exc, "name", None) or "onnx", "train") from exc
+    from ultralytics.nn.tasks import SegmentationModel
+
+    proto = onnx.load(str(onnx_path))
+    weights = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+    meta = {p.key: p.value for p in proto.metadata_props}
+    names = ast.literal_eval(meta.get("names", "{0: 'class0'}"))
+    net = None
+    for yaml_name in _SEG_YAMLS:
+        candidate = SegmentationModel(yaml_name, nc=len(names), verbose=False)
+        candidate.fuse(verbose=False)
+        state = candidate.state_dict()
+        if set(state) == set(weights) and all(
+            tuple(state[k].shape) == weights[k].shape for k in weights
+        ):
+            candidate.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in weights.items()})
+            net = candidate
+            break
+    if net is None:
+        raise DetectorModelError(
+            f"{onnx_path}: its weights match none of {', '.join(_SEG_YAMLS)} (fused)"
+        )
+    net.names = names
+    net.eval()
+
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    inp = session.get_inputs()[0]
+    h, w = (int(d) if isinstance(d, int) else 640 for d in inp.shape[2:])
+    x = np.random.default_rng(0).random((1, 3, h, w), dtype=np.float32)
+    expected = session.run(None, {inp.name: x})
+    with torch.no_grad():
+        got = net(torch.from_numpy(x))[0]  # (predictions, prototypes)
+    for a, b in zip(expected, got):
+        err = float(np.abs(a - b.numpy()).max())
+        if err > tolerance * max(float(np.abs(a).max()), 1.0):
+            raise DetectorModelError(
+                f"{onnx_path}: the rebuilt torch network differs from the export by {err:.3g}"
+            )
+    model = ultralytics.YOLO(_SEG_YAMLS[0], task="segment")
+    model.model = net
+    return model
 
 
 def train_detector(

@@ -192,13 +192,28 @@ def letterbox(
     """
     H, W = rgb.shape[:2]
     lb = _letterbox_params(H, W, in_h, in_w)
-    resized = resize_bilinear(rgb, lb.new_h, lb.new_w)
-    # OpenCV rounds the interpolated uint8 image to nearest, halves up (fixed point); do the
-    # same so that the input equals ultralytics' bit for bit on the exact-halving path.
-    resized = np.clip(np.floor(resized + 0.5), 0, 255)
-    canvas = np.full((in_h, in_w, 3), PAD_VALUE, np.float32)
+    image = np.asarray(rgb, dtype=np.uint8)
+    if (2 * lb.new_h, 2 * lb.new_w) == (H, W) and image.ndim == 3:
+        # Exact halving (640 × 480 into 320 wide): the 2 × 2 block mean, rounded half up, in
+        # integers: ⌊(a + b + c + d + 2) / 4⌋ = ⌊mean + ½⌋, what the float path computes.
+        h, w, c = lb.new_h, lb.new_w, image.shape[2]
+        rows = np.ascontiguousarray(image).reshape(h, 2, 2 * w * c)
+        pairs = np.add(rows[:, 0], rows[:, 1], dtype=np.uint16).reshape(h, w, 2, c)
+        block = pairs[:, :, 0] + pairs[:, :, 1]
+        block += 2
+        block >>= 2
+        resized = block.astype(np.uint8)
+    else:
+        # OpenCV rounds the interpolated uint8 image to nearest, halves up (fixed point); do
+        # the same so that the input equals ultralytics' bit for bit on the halving path.
+        resized = np.clip(np.floor(resize_bilinear(image, lb.new_h, lb.new_w) + 0.5), 0, 255)
+        resized = resized.astype(np.uint8)
+    canvas = np.full((in_h, in_w, 3), PAD_VALUE, np.uint8)
     canvas[lb.pad_y : lb.pad_y + lb.new_h, lb.pad_x : lb.pad_x + lb.new_w] = resized
-    tensor = np.ascontiguousarray(canvas.transpose(2, 0, 1)[None]) * np.float32(1.0 / 255.0)
+    tensor = np.empty((1, 3, in_h, in_w), np.float32)
+    planes = canvas.transpose(2, 0, 1)
+    for ch in range(3):  # one plane at a time: contiguous writes, the fastest NumPy gets
+        np.multiply(planes[ch], np.float32(1.0 / 255.0), out=tensor[0, ch])
     return tensor, lb
 
 

@@ -2,7 +2,8 @@
 
 Pipeline (:func:`estimate_fruit_poses`), each step in its own function:
 
-1. align the depth image to the colour image (:func:`~locoharv.perception.align_depth_to_color`);
+1. align the depth image to the colour image (:func:`~locoharv.perception.align_depth_to_color`),
+   inside the detections' boxes only (``align_full_frame=False``, the default; exact there);
 2. per detection, the mask (eroded by ``erode_px`` to drop the mixed-depth silhouette) on the
    aligned depth gives a point cloud in the colour frame (:func:`mask_point_cloud`);
 3. a histogram of the distance from the camera keeps the dominant near mode and drops background
@@ -88,12 +89,15 @@ class PoseConfig:
         min_points: fewer points than this and a detection yields no fruit.
         good_points: points for full quality [-] (the quality factor saturates there).
         max_fit_points: the fit uses at most this many points (an even stride) for speed.
+        fit_iterations: refits of the axisymmetric fit (:func:`fit_axisymmetric`).
         width_ratio_prior: fruit width / length for the visible-fraction estimate (Hass
             ≈ 0.62–0.72; the twin's FruitConfig uses the same range).
         radius_range_m: plausible equatorial radius [m]; outside, the fit is rejected.
         max_extent_m: a cluster whose OBB is longer than this is not a fruit (e.g. background
             seen through a mask whose own depth is missing) [m].
         alignment_interpolation: ``"plane"`` or ``"nearest"`` (:func:`align_depth_to_color`).
+        align_full_frame: align the whole depth image (for display) instead of only the
+            detections' boxes; the poses are the same either way.
     """
 
     erode_px: int = 1
@@ -107,11 +111,13 @@ class PoseConfig:
     axis_end_percentile: float = 0.5
     min_points: int = 30
     good_points: int = 300
-    max_fit_points: int = 4000
+    max_fit_points: int = 1500
+    fit_iterations: int = 3
     width_ratio_prior: float = 0.67
     radius_range_m: tuple[float, float] = (0.01, 0.10)
     max_extent_m: float = 0.25
     alignment_interpolation: Literal["plane", "nearest"] = "plane"
+    align_full_frame: bool = False
 
     def __post_init__(self) -> None:
         if self.clustering not in ("kmeans", "per_mask"):
@@ -216,7 +222,8 @@ class PerceptionResult:
     Attributes:
         fruits: the fruit, by decreasing confidence.
         message: a human-readable summary; says why when nothing was found.
-        aligned_depth: the depth aligned to colour, (Hc, Wc) [m], or None if not computed.
+        aligned_depth: the depth aligned to colour, (Hc, Wc) [m] (inside the detections' boxes
+            only, 0 elsewhere, unless ``PoseConfig.align_full_frame``), or None if not computed.
         timings_ms: wall time per stage [ms].
     """
 
@@ -248,11 +255,32 @@ def _unit(v: NDArray[np.floating] | Sequence[float]) -> Vec3:
     return u / n
 
 
+def _cross(a: Vec3, b: Vec3) -> Vec3:
+    """a × b of two 3-vectors (``np.cross`` costs ~30 µs a call in its axis handling)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _percentiles(x: NDArray[np.float64], q: Sequence[float]) -> list[float]:
+    """``np.percentile(x, q)`` (linear interpolation) from one partial sort, not a full one."""
+    n = x.shape[0]
+    pos = [min(max(qi, 0.0), 100.0) / 100.0 * (n - 1) for qi in q]
+    lo = [math.floor(p) for p in pos]
+    kth = sorted({i for j in lo for i in (j, min(j + 1, n - 1))})
+    part = np.partition(x, kth)
+    out = []
+    for p, j in zip(pos, lo):
+        a, b = float(part[j]), float(part[min(j + 1, n - 1)])
+        out.append(a + (b - a) * (p - j))
+    return out
+
+
 def _basis(axis: Vec3) -> tuple[Vec3, Vec3]:
     """Two unit vectors completing ``axis`` to a right-handed orthonormal basis."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = _unit(np.cross(axis, helper))
-    return e1, np.cross(axis, e1)
+    e1 = _unit(_cross(axis, helper))
+    return e1, _cross(axis, e1)
 
 
 def oriented_bounding_box(
@@ -285,7 +313,7 @@ def oriented_bounding_box(
     _, vecs = np.linalg.eigh(np.einsum("ni,nj->ij", D, D))  # ascending eigenvalues
     z = vecs[:, 2] * (1.0 if vecs[:, 2] @ up_v >= 0 else -1.0)
     x = vecs[:, 1] * (1.0 if vecs[0, 1] >= 0 else -1.0)
-    R = np.column_stack([x, np.cross(z, x), z])
+    R = np.column_stack([x, _cross(z, x), z])
     local = D @ R  # (n, 3)
     lo, hi = local.min(axis=0), local.max(axis=0)
     return OrientedBox(center=mean + R @ (0.5 * (lo + hi)), R=R, extents=hi - lo)
@@ -342,31 +370,33 @@ def fit_axisymmetric(
     radii = np.zeros(0)
     for _ in range(iterations):
         e1, e2 = _basis(a)
-        D = P - c
-        s = D @ a
-        q = np.column_stack([D @ e1, D @ e2])
-        s_lo, s_hi = np.percentile(s, [end_percentile, 100.0 - end_percentile])
+        L = (P - c) @ np.column_stack([a, e1, e2])  # (n, 3): axial s, then q across
+        s, q = L[:, 0], L[:, 1:]
+        s_lo, s_hi = _percentiles(s, (end_percentile, 100.0 - end_percentile))
         n_slices = int(np.clip(np.ceil((s_hi - s_lo) / slice_m), 1, 30))
         k = ((s - s_lo) * (n_slices / max(s_hi - s_lo, 1e-9))).astype(np.int64)
-        k = np.clip(k, 0, n_slices - 1)
-        F = np.column_stack([2.0 * q, 2.0 * s[:, None] * q])  # (n, 4)
-        b = np.einsum("ij,ij->i", q, q)
+        np.clip(k, 0, n_slices - 1, out=k)
+        Fb = np.empty((P.shape[0], 5))  # columns: F (n, 4) = [2q, 2sq], then b = |q|²
+        np.multiply(q, 2.0, out=Fb[:, 0:2])
+        np.multiply(Fb[:, 0:2], s[:, None], out=Fb[:, 2:4])
+        Fb[:, 4] = np.einsum("ij,ij->i", q, q)
         # Eliminating the per-slice constants e_k is the same as removing each slice's mean
         # from F and b; the remaining 4 × 4 normal equations need no LAPACK least squares
         # (whose threads stall on a busy 2-core machine).
         counts = np.bincount(k, minlength=n_slices).astype(np.float64)
         used = counts > 0
         inv_n = np.where(used, 1.0 / np.maximum(counts, 1.0), 0.0)
-        F_mean = np.column_stack(
-            [np.bincount(k, F[:, j], minlength=n_slices) * inv_n for j in range(4)]
-        )
-        b_mean = np.bincount(k, b, minlength=n_slices) * inv_n
-        Fc = F - F_mean[k]
-        bc = b - b_mean[k]
-        N = np.einsum("ni,nj->ij", Fc, Fc)
-        if np.linalg.cond(N) > 1e12:
+        means = np.column_stack(
+            [np.bincount(k, Fb[:, j], minlength=n_slices) * inv_n for j in range(5)]
+        )  # (n_slices, 5)
+        Fbc = Fb - means[k]
+        M = Fbc.T @ Fbc  # (5, 5): the normal matrix N = M[:4, :4] and right side M[:4, 4]
+        N = M[:4, :4]
+        eig = np.linalg.eigvalsh(N)  # ascending; N is symmetric positive semi-definite
+        if not eig[0] > 1e-12 * eig[-1]:
             raise ConfigError("axisymmetric fit: degenerate points (ill-conditioned)")
-        sol = np.linalg.solve(N, np.einsum("ni,n->i", Fc, bc))
+        sol = np.linalg.solve(N, M[:4, 4])
+        F_mean, b_mean = means[:, :4], means[:, 4]
         c0, c1 = sol[0:2], sol[2:4]
         e = b_mean[used] - F_mean[used] @ sol  # r_k² − |c(s)|² per used slice
         c = c + c0[0] * e1 + c0[1] * e2
@@ -374,7 +404,7 @@ def fit_axisymmetric(
         radii = np.sqrt(np.maximum(e + float(c0 @ c0), 0.0))
     a = a if a @ a0 >= 0 else -a
     s = (P - c) @ a
-    s_lo, s_hi = np.percentile(s, [end_percentile, 100.0 - end_percentile])
+    s_lo, s_hi = _percentiles(s, (end_percentile, 100.0 - end_percentile))
     center = c + 0.5 * (s_lo + s_hi) * a
     return center, a, float(radii.max(initial=0.0)), 0.5 * float(s_hi - s_lo)
 
@@ -384,7 +414,7 @@ def _ray_shift_center(points: Vec3, box: OrientedBox, front_percentile: float = 
     front surface (the ``front_percentile`` of the points' distance along that ray)."""
     v = _unit(box.center)
     radius = 0.5 * float(box.extents[0])
-    front = float(np.percentile(points @ v, front_percentile))
+    front = _percentiles(points @ v, (front_percentile,))[0]
     return box.center + (front + radius - float(box.center @ v)) * v
 
 
@@ -448,16 +478,28 @@ def _validate(
     return None
 
 
+def _mask_box(mask: NDArray[np.bool_]) -> tuple[int, int, int, int] | None:
+    """(u0, v0, u1, v1) of a mask's pixels, inclusive [px], or None if it is empty."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask[rows[0] : rows[-1] + 1].any(axis=0))
+    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
+
+
 def _mask_cloud(
-    mask: NDArray[np.bool_], aligned: NDArray[np.float32], camera: RgbdCameraModel, erode_px: int
+    mask: NDArray[np.bool_],
+    box: tuple[int, int, int, int] | None,
+    aligned: NDArray[np.float32],
+    camera: RgbdCameraModel,
+    erode_px: int,
 ) -> NDArray[np.float64]:
     """Points of one mask, computed on the mask's bounding box (eroded by ``erode_px``)."""
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    if rows.size == 0:
+    if box is None:
         return np.zeros((0, 3))
-    r0, r1 = max(rows[0] - 1, 0), rows[-1] + 2
-    c0, c1 = max(cols[0] - 1, 0), cols[-1] + 2
+    u0, v0, u1, v1 = box
+    r0, r1 = max(v0 - 1, 0), v1 + 2
+    c0, c1 = max(u0 - 1, 0), u1 + 2
     crop = mask[r0:r1, c0:c1]
     if erode_px > 0:
         crop = ndimage.binary_erosion(crop, iterations=erode_px, border_value=0)
@@ -508,7 +550,7 @@ def _fruit_pose(
     if config.center_method == "axisymmetric":
         try:
             c_fit, a_fit, r_fit, h_fit = fit_axisymmetric(
-                Pf, axis, config.slice_m, config.axis_end_percentile
+                Pf, axis, config.slice_m, config.axis_end_percentile, config.fit_iterations
             )
             lo, hi = config.radius_range_m
             moved = float(np.linalg.norm(c_fit - box.center))
@@ -620,6 +662,7 @@ def estimate_fruit_poses(
     else:
         up = np.array([0.0, -1.0, 0.0])
 
+    boxes = [_mask_box(mask) for mask in masks_a]
     aligned = align_depth_to_color(
         depth_m,
         camera.depth,
@@ -627,15 +670,17 @@ def estimate_fruit_poses(
         camera.X_color_depth,
         camera.color.shape,
         interpolation=config.alignment_interpolation,
+        color_boxes=None if config.align_full_frame else [b for b in boxes if b is not None],
     )
     t_align = time.perf_counter()
     if not np.any(aligned > 0):
-        return _empty("no depth lands in the colour image after alignment", t0, aligned)
+        where = "colour image" if config.align_full_frame else "detections' boxes"
+        return _empty(f"no depth lands in the {where} after alignment", t0, aligned)
 
     clouds: list[NDArray[np.float64]] = []
     areas: list[int] = []
-    for mask in masks_a:
-        P = _mask_cloud(mask, aligned, camera, config.erode_px)
+    for mask, box in zip(masks_a, boxes):
+        P = _mask_cloud(mask, box, aligned, camera, config.erode_px)
         if P.shape[0]:
             P = P[
                 range_histogram_filter(
@@ -643,7 +688,7 @@ def estimate_fruit_poses(
                 )
             ]
         clouds.append(P)
-        areas.append(int(np.count_nonzero(mask)))
+        areas.append(0 if box is None else int(np.count_nonzero(mask[box[1] : box[3] + 1])))
     usable = [j for j, P in enumerate(clouds) if P.shape[0] >= config.min_points]
     if config.clustering == "kmeans" and len(usable) > 1:
         allP = np.vstack([clouds[j] for j in usable])
