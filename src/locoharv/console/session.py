@@ -3,9 +3,12 @@
 A :class:`ConsoleSession` owns one world and one background thread, the *sim thread*, which is
 the only thread that steps the physics, renders the camera or runs the mission:
 
+- after start and after *reset* the twin waits at its start (t = ``settle_s``, paused) until
+  the operator drives or harvests, so a harvest pressed then always begins from the same state;
 - idle, it plays the teleop loop of :class:`~locoharv.mission.teleop.KeyboardTeleop`: each
   control period it takes the last drive key from the page (``w/s/a/d/q/e``, space to stop),
-  commands the base and advances the twin by one period, paced to wall time;
+  commands the base and advances the twin by one period, paced to wall time. A drive button
+  latches its motion until *stop*; a keyboard key drives while held (:class:`_KeyQueue`);
 - on *harvest* it runs :class:`~locoharv.mission.state_machine.Mission`, built as
   ``locoharv harvest`` builds it (:mod:`locoharv.experiments.trial`): the same ``SimRobot``,
   locator, planner and LiDAR localisation. The :class:`ConsoleOperator` walks to the selected
@@ -18,6 +21,12 @@ Every ``period_s`` of simulated time the sim thread publishes a :class:`Snapshot
 localisation, the latest camera image with detection overlays, the LiDAR map and occupancy
 voxels, planned paths, detected fruit, the mission's state and log). The web server only reads
 snapshots and posts commands: the browser is only a client.
+
+Reproducibility: everything the mission sees is a function of simulated time and the seed. The
+robot's generator (LiDAR and depth noise, the motion-capture locator's noise) is re-seeded from
+``seed`` at every (re)start; the camera panel renders on simulated time through its own robot
+view and generator, so the page never changes what the mission draws. Same seed, *reset*, then
+the same inputs give the same mission, step for step.
 """
 
 from __future__ import annotations
@@ -85,6 +94,7 @@ PERCEPTION_CHOICES = ("mocap", "camera")
 # The drive buttons are the keyboard teleop's keys.
 _MOTION = KEY_MOTION
 DRIVE_KEYS = frozenset(_MOTION)
+_PROMPT_KEYS = frozenset({"h", "g"})
 # Log entries the page shows, newest last [-].
 _LOG_TAIL = 12
 
@@ -107,9 +117,11 @@ class ConsoleConfig:
         perception: where the mission's fruit poses come from (``mocap`` or ``camera``);
             None: ``mocap`` in the lab, ``camera`` elsewhere (as ``locoharv harvest``).
         period_s: control and snapshot period in simulated time [s] (10 Hz, the LiDAR's rate).
-        camera_period_s: the camera panel is re-rendered at most this often, wall time [s].
+        camera_period_s: the camera panel is re-rendered this often, simulated time [s].
         map_period_s: occupancy voxels are updated this often, simulated time [s].
         realtime: pace the idle teleop loop to wall time (tests may run faster).
+        hold_timeout_s: a held key not refreshed by the page for this long counts as released,
+            wall time [s] (the page refreshes held keys every 0.25 s).
         standoff_m: distance from the selected fruit the approach walks to [m].
         settle_s: physics time before the session starts (fruit settle on their stems) [s].
         teleop: drive speeds of the page's drive keys.
@@ -125,6 +137,7 @@ class ConsoleConfig:
     camera_period_s: float = 0.5
     map_period_s: float = 1.0
     realtime: bool = True
+    hold_timeout_s: float = 2.0
     standoff_m: float = 1.15
     settle_s: float = 0.5
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
@@ -163,7 +176,8 @@ class Snapshot:
         map_points: LiDAR map points, (k, 3) [m].
         voxels: occupied voxel centres, (v, 3) [m].
         paths: planned end-effector paths as line segments, (s, 2, 3) [m].
-        status: ``idle``, ``running``, ``prompt``, ``finished``, ``aborted`` or ``error``.
+        status: ``paused`` (at the start, until the first drive or harvest), ``idle``,
+            ``running``, ``prompt``, ``finished``, ``aborted`` or ``error``.
         state: the mission's state (``-`` before the first harvest).
         prompt: the open operator prompt's message ("" if none).
         outcome: the last mission's outcome and reason ("" if none).
@@ -192,19 +206,74 @@ class Snapshot:
 
 
 class _KeyQueue:
-    """The page's key presses as a teleop key source, ``keys(timeout_s) -> key | None``.
+    """The page's keys as a teleop key source, ``keys(timeout_s) -> key | None``.
+
+    Two kinds of input reach it. A *press* (a drive button, h, g, space) is one key event, so
+    a button's motion stays latched until stop, as in :class:`KeyboardTeleop`. A *hold* (a
+    W/A/S/D/Q/E key on the keyboard) drives while held: :meth:`down` latches its motion,
+    :meth:`up` falls back to the most recent key still held, or stops. A held key the page has
+    not refreshed for ``hold_timeout_s`` of wall time counts as released, so a lost key-up
+    (tab closed, network gone) stops the robot.
 
     Waiting for a key is also what paces the sim thread to wall time.
     """
 
-    def __init__(self, realtime: bool) -> None:
+    def __init__(self, realtime: bool, hold_timeout_s: float = 2.0) -> None:
         self._queue: queue.SimpleQueue[str] = queue.SimpleQueue()
         self.realtime = realtime
+        self.hold_timeout_s = hold_timeout_s
+        # Held key -> wall time of its last refresh [s]; insertion order is press order.
+        self._held: dict[str, float] = {}
+        self._lock = threading.Lock()
 
     def put(self, key: str) -> None:
         self._queue.put(key)
 
+    def down(self, key: str) -> None:
+        """``key`` pressed (or still held: a refresh)."""
+        with self._lock:
+            new = key not in self._held
+            self._held[key] = time.monotonic()
+        if new:
+            self._queue.put(key)
+
+    def up(self, key: str) -> None:
+        """``key`` released: the most recent key still held drives, else stop."""
+        with self._lock:
+            follow = self._release(key)
+        if follow is not None:
+            self._queue.put(follow)
+
+    def release_all(self) -> None:
+        """Every held key released (stop if any was held)."""
+        with self._lock:
+            held = bool(self._held)
+            self._held.clear()
+        if held:
+            self._queue.put(" ")
+
+    def _release(self, key: str) -> str | None:
+        """Drop ``key`` (lock held); the key to latch now, None if nothing changes."""
+        if key not in self._held:
+            return None
+        latest = next(reversed(self._held))
+        del self._held[key]
+        if key != latest:
+            return None
+        return next(reversed(self._held)) if self._held else " "
+
+    def _expire(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            stale = [k for k, t in self._held.items() if now - t > self.hold_timeout_s]
+            follows = [self._release(k) for k in stale]
+        for follow in follows:
+            if follow is not None:
+                logger.warning("console: no key-up from the page; the held key is released")
+                self._queue.put(follow)
+
     def __call__(self, timeout_s: float) -> str | None:
+        self._expire()
         try:
             if self.realtime:
                 return self._queue.get(timeout=max(0.0, timeout_s))
@@ -213,11 +282,18 @@ class _KeyQueue:
             return None
 
     def clear(self) -> None:
+        """Forget queued and held keys."""
+        with self._lock:
+            self._held.clear()
         while True:
             try:
                 self._queue.get_nowait()
             except queue.Empty:
                 return
+
+
+# Put into the key queue to wake the sim thread; not a key (every key source ignores it).
+_WAKE = ""
 
 
 class _ConsoleSimulator(Simulator):
@@ -385,9 +461,13 @@ class ConsoleSession:
         self.config = c = config or ConsoleConfig()
         self.world = world = build_world(load_scene(c.scene), c.seed)
         self.sim = _ConsoleSimulator(world, c.period_s)
-        self._rng = np.random.default_rng(np.random.SeedSequence([c.seed, 6]))
+        self._rng = np.random.default_rng(self._seed_sequence())
         self.robot = SimRobot(self.sim, self._rng)
-        self.keys = _KeyQueue(c.realtime)
+        # The camera panel renders through its own robot view and generator: showing the page
+        # never changes the noise the mission draws.
+        self._panel_rng = np.random.default_rng(self._seed_sequence(panel=True))
+        self._panel_robot = SimRobot(self.sim, self._panel_rng)
+        self.keys = _KeyQueue(c.realtime, c.hold_timeout_s)
         self.mission: Mission | None = None
         self._lock = threading.Lock()
         self._commands: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
@@ -400,10 +480,18 @@ class ConsoleSession:
         self._ready = threading.Event()
 
     # ---------------------------------------------------------------- set-up
+    def _seed_sequence(self, panel: bool = False) -> np.random.SeedSequence:
+        return np.random.SeedSequence([self.config.seed, 6, *([1] if panel else [])])
+
     def _start(self) -> None:
-        """(Re)start the twin at t = 0: settle, localisation and maps from scratch."""
+        """(Re)start the twin at t = 0: settle, localisation and maps from scratch, the robot's
+        generator re-seeded; the twin then waits there (paused) for the first command."""
         c = self.config
         sim = self.sim
+        # In place: the robots hold these generators.
+        for rng, panel in ((self._rng, False), (self._panel_rng, True)):
+            fresh = np.random.default_rng(self._seed_sequence(panel))
+            rng.bit_generator.state = fresh.bit_generator.state
         sim.abortable = False
         sim.on_tick = None
         sim.reset()
@@ -417,12 +505,12 @@ class ConsoleSession:
         self._last_scan_time = -math.inf
         self._last_map_time = -math.inf
         self._voxels = np.zeros((0, 3))
-        self._last_camera_wall = -math.inf
+        self._last_camera_time = -math.inf
         self._camera: NDArray[np.uint8] | None = None
         self._camera_time = 0.0
         self._detected: list[NDArray[np.float64]] = []
         self._paths: dict[str, NDArray[np.float64]] = {}
-        self._status = "idle"
+        self._status = "paused"
         self._prompt = ""
         self._outcome = ""
         self._drive = (0.0, 0.0, 0.0)
@@ -468,17 +556,55 @@ class ConsoleSession:
         """Stop the sim thread (aborting a running mission) and release the renderer."""
         self._closed.set()
         self.sim.abort.set()
-        self.keys.put(" ")
+        self.keys.put(_WAKE)
         if self._thread is not None:
             self._thread.join(timeout_s)
             self._thread = None
 
-    def key(self, key: str) -> None:
-        """A key from the page: ``w/s/a/d/q/e`` drive, space stops, ``h`` re-runs and ``g``
-        gives up at a prompt."""
+    def key(self, key: str) -> bool:
+        """A key press from the page (a button): ``w/s/a/d/q/e`` drive until stopped, space
+        stops, ``h`` re-runs and ``g`` gives up at a prompt.
+
+        Returns:
+            False for a key that means nothing here (ignored).
+        """
         key = key.lower()
-        if key in DRIVE_KEYS or key in ("h", "g"):
-            self.keys.put(key)
+        if key not in DRIVE_KEYS and key not in _PROMPT_KEYS:
+            return False
+        self.keys.put(key)
+        return True
+
+    def key_down(self, key: str) -> bool:
+        """A keyboard key went down (or is still held): ``w/s/a/d/q/e`` drive while held;
+        space, ``h`` and ``g`` act as presses.
+
+        Returns:
+            False for a key that means nothing here (ignored).
+        """
+        key = key.lower()
+        if key in DRIVE_KEYS and key != " ":
+            self.keys.down(key)
+            return True
+        if key == " ":
+            self.keys.release_all()
+        return self.key(key)
+
+    def key_up(self, key: str) -> bool:
+        """A keyboard key went up: a held drive key stops driving (the most recent key still
+        held takes over).
+
+        Returns:
+            False for a key that means nothing here (ignored).
+        """
+        key = key.lower()
+        if key in DRIVE_KEYS and key != " ":
+            self.keys.up(key)
+            return True
+        return key in DRIVE_KEYS or key in _PROMPT_KEYS
+
+    def release_keys(self) -> None:
+        """Every held keyboard key released (the page lost focus)."""
+        self.keys.release_all()
 
     def harvest(self, fruit: int) -> None:
         """Run the mission for fruit ``fruit`` (ignored while a mission runs).
@@ -492,7 +618,7 @@ class ConsoleSession:
             logger.info("console: a mission is running; harvest ignored (abort it first)")
             return
         self._commands.put(("harvest", fruit))
-        self.keys.put(" ")
+        self.keys.put(_WAKE)
 
     def abort(self) -> None:
         """Stop a running mission now (the robot stops where it is)."""
@@ -504,7 +630,7 @@ class ConsoleSession:
         """Abort any mission and put the twin back to its start."""
         self.sim.abort.set()
         self._commands.put(("reset", None))
-        self.keys.put(" ")
+        self.keys.put(_WAKE)
 
     def snapshot(self) -> Snapshot | None:
         """The latest snapshot (None before the first)."""
@@ -540,6 +666,7 @@ class ConsoleSession:
                 self._publish()
                 time.sleep(self.config.period_s)
         self.robot.close()
+        self._panel_robot.close()
 
     def _teleop_step(self) -> None:
         c = self.config.teleop
@@ -548,6 +675,13 @@ class ConsoleSession:
         if key is not None and key in DRIVE_KEYS:
             ux, uy, uw = _MOTION[key]
             self._drive = (ux * c.speed_m_s, uy * c.speed_m_s, uw * c.yaw_rate_rad_s)
+            if self._status == "paused" and key != " ":
+                self._status = "idle"
+                self._publish()
+        if self._status == "paused":
+            if not self.keys.realtime:
+                time.sleep(period)  # keys() did not wait
+            return
         self.robot.command_base(*self._drive)
         self.robot.wait(period)
 
@@ -640,7 +774,7 @@ class ConsoleSession:
         return self._detector
 
     def _render_camera(self) -> None:
-        frame = self.robot.camera_frame()
+        frame = self._panel_robot.camera_frame()
         detector = self._detector_or_oracle()
         if isinstance(detector, OracleDetector):
             detector.segmentation = frame.segmentation
@@ -665,9 +799,9 @@ class ConsoleSession:
         if self._status in ("running", "prompt"):
             waiting = self.mission is not None and self.mission.state is MissionState.WAIT
             self._status = "prompt" if waiting and self._prompt else "running"
-        now = time.monotonic()
-        if now - self._last_camera_wall >= self.config.camera_period_s:
-            self._last_camera_wall = now
+        now = self.sim.time
+        if now - self._last_camera_time >= self.config.camera_period_s - 1e-9:
+            self._last_camera_time = now
             self._render_camera()
         self._publish()
 
