@@ -5,13 +5,14 @@ the same port. The page shows the live twin (every visible MuJoCo geom as a vise
 to its body's frame, the frames updated from ``MjData`` at ``update_hz``), planned paths as line
 segments, detected fruit as frames, the LiDAR map and occupancy voxels as point clouds; the GUI
 panel holds the mission state and prompts, the wrist camera with detection overlays, the
-localisation on a top-down map, and the controls. viser has no keyboard events, so W/A/S/D
-are buttons (docs/console.md).
+localisation on a top-down map, and the controls (buttons, and W/A/S/D/Q/E held on the
+keyboard). viser has no keyboard events: the proxy in front of it adds a small script to the
+page, which posts key down/up to ``/api/key`` (docs/console.md).
 
-Access: bound to a loopback address, viser serves the page directly. Bound anywhere else, viser
-listens on 127.0.0.1 on a free port and a :class:`TokenProxy` listens on the public address:
-every HTTP request and websocket upgrade must carry the session token (``?token=...`` once,
-then the ``locoharv_token`` cookie that answer sets); anything else gets 403.
+Access: viser listens on 127.0.0.1 on a free port and a :class:`TokenProxy` listens on the
+address asked for. Bound to a loopback address it needs no token; bound anywhere else every HTTP
+request and websocket upgrade must carry the session token (``?token=...`` once, then the
+``locoharv_token`` cookie that answer sets); anything else gets 403.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import asyncio
 import functools
 import hmac
 import ipaddress
+import json
 import logging
 import math
 import secrets
@@ -184,25 +186,113 @@ def top_down_map(session: ConsoleSession, snap: Snapshot) -> NDArray[np.uint8]:
 
 # ------------------------------------------------------------------------------- proxy
 
+# The page's keyboard: viser has no key events, so the proxy adds this script to the page it
+# serves. It posts W/A/S/D/Q/E down/up (refreshed every 0.25 s while held), space, h and g to
+# KEY_PATH, one request after another (so an up never overtakes its down), ignores keys typed
+# into inputs and with Ctrl/Alt/Meta, and releases everything when the page loses focus.
+KEY_PATH = "/api/key"
+KEY_SCRIPT = """<script>(() => {
+  const DRIVE = new Set(["w", "a", "s", "d", "q", "e"]), PRESS = new Set([" ", "h", "g"]);
+  const held = new Set();
+  let chain = Promise.resolve();
+  const send = (action, key) => {
+    chain = chain.then(() => fetch("@KEY_PATH@", {
+      method: "POST", credentials: "same-origin", keepalive: true,
+      headers: {"Content-Type": "application/json"},
+      body: JSON.stringify({action: action, key: key}),
+    })).catch(() => {});
+  };
+  const typing = (t) => !!t && (t.isContentEditable ||
+    ["INPUT", "TEXTAREA", "SELECT"].includes(t.tagName));
+  window.addEventListener("keydown", (e) => {
+    if (e.ctrlKey || e.altKey || e.metaKey || typing(e.target)) return;
+    const k = (e.key || "").toLowerCase();
+    if (!DRIVE.has(k) && !PRESS.has(k)) return;
+    // The console's, not the 3D view's (viser moves its camera with W/A/S/D/Q/E).
+    e.preventDefault();
+    e.stopImmediatePropagation();
+    if (DRIVE.has(k)) {
+      if (!held.has(k)) { held.add(k); send("down", k); }
+    } else if (!e.repeat) {
+      if (k === " ") held.clear();
+      send("down", k);
+    }
+  }, true);
+  window.addEventListener("keyup", (e) => {
+    const k = (e.key || "").toLowerCase();
+    if (held.delete(k)) {
+      e.stopImmediatePropagation();
+      send("up", k);
+    }
+  }, true);
+  const releaseAll = () => { if (held.size) { held.clear(); send("release", ""); } };
+  window.addEventListener("blur", releaseAll);
+  document.addEventListener("visibilitychange", () => { if (document.hidden) releaseAll(); });
+  setInterval(() => held.forEach((k) => send("down", k)), 250);
+})();</script>""".replace("@KEY_PATH@", KEY_PATH)
+# A key request's body is a small JSON object [bytes].
+_MAX_KEY_BODY = 256
+
+KeyHandler = Callable[[str, str], bool]
+
+
+class _Request:
+    """One HTTP request head: request line, target, path and headers (lower-case names)."""
+
+    def __init__(self, head: bytes) -> None:
+        self.lines = head.decode("latin-1").split("\r\n")
+        parts = self.lines[0].split(" ")
+        self.method = parts[0].upper() if parts else ""
+        self.target = parts[1] if len(parts) >= 2 else "/"
+        self.path = urlsplit(self.target).path
+        self.headers: dict[str, str] = {}
+        for line in self.lines[1:]:
+            name, sep, value = line.partition(":")
+            if sep:
+                self.headers[name.strip().lower()] = value.strip()
+
+    def forwarded(self, drop: tuple[str, ...] = ()) -> bytes:
+        """The head as sent upstream: ``Connection: close``, without the ``drop`` headers."""
+        drop = ("connection", *drop)
+        kept = [
+            ln for ln in self.lines[1:] if ln and ln.split(":", 1)[0].strip().lower() not in drop
+        ]
+        return "\r\n".join([self.lines[0], *kept, "Connection: close", "", ""]).encode("latin-1")
+
 
 class TokenProxy:
-    """A token-checking TCP reverse proxy for viser's HTTP and websocket port.
+    """The console's front door: a reverse proxy for viser's HTTP and websocket port, which
+    checks the token, serves the keyboard endpoint and adds the keyboard script to the page.
 
-    Every connection carries one request: the request head must hold the token as
-    ``?token=`` or in the ``locoharv_token`` cookie, else the answer is 403 and the connection
-    closes. A plain request is sent upstream with ``Connection: close`` and its answer with
-    ``Connection: close`` (so no second, unchecked request rides on it), plus the cookie when
-    the token came in the query; a websocket upgrade is piped both ways once checked.
+    Every connection carries one request. With a ``token`` (off loopback) the request head must
+    hold it as ``?token=`` or in the ``locoharv_token`` cookie, else the answer is 403 and the
+    connection closes; a request carrying an ``Origin`` other than its own ``Host`` (another
+    site's page) gets 403 too. ``POST /api/key`` (JSON ``{"action": "down" | "up" |
+    "release", "key": "w"}``, ``Content-Type: application/json``) goes to ``on_key`` and is
+    answered 204 (400 for a key or action it refuses). Any other plain request is sent upstream
+    with ``Connection: close`` and its answer comes back with ``Connection: close`` (so no
+    second, unchecked request rides on it), plus the cookie when the token came in the query;
+    the page itself (``GET /``) is fetched uncompressed and gets :data:`KEY_SCRIPT`. A websocket
+    upgrade is piped both ways once checked.
 
     Args:
         host: address to listen on.
         port: port to listen on.
         upstream_port: viser's port on 127.0.0.1.
-        token: the secret.
+        token: the secret; None: no token needed (loopback).
+        on_key: ``on_key(action, key) -> accepted``, called in the proxy's thread.
     """
 
-    def __init__(self, host: str, port: int, upstream_port: int, token: str) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        upstream_port: int,
+        token: str | None,
+        on_key: KeyHandler | None = None,
+    ) -> None:
         self.host, self.port, self.upstream_port, self.token = host, port, upstream_port, token
+        self.on_key = on_key
         self._loop = asyncio.new_event_loop()
         self._server: asyncio.Server | None = None
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
@@ -234,16 +324,26 @@ class TokenProxy:
         if not self._thread.is_alive():
             self._loop.close()
 
-    def _authorised(self, target: str, headers: dict[str, str]) -> tuple[bool, bool]:
-        """(token valid, it came in the query)."""
-        query = parse_qs(urlsplit(target).query).get("token", [""])[0]
+    def _authorised(self, request: _Request) -> tuple[bool, bool]:
+        """(token valid or none needed, it came in the query)."""
+        if self.token is None:
+            return True, False
+        query = parse_qs(urlsplit(request.target).query).get("token", [""])[0]
         if query and hmac.compare_digest(query.encode(), self.token.encode()):
             return True, True
-        for part in headers.get("cookie", "").split(";"):
+        for part in request.headers.get("cookie", "").split(";"):
             name, _, value = part.strip().partition("=")
             if name == TOKEN_COOKIE and hmac.compare_digest(value.encode(), self.token.encode()):
                 return True, False
         return False, False
+
+    @staticmethod
+    def _same_origin(request: _Request) -> bool:
+        """No ``Origin`` (not a script's request), or one naming this very host and port."""
+        origin = request.headers.get("origin")
+        if origin is None:
+            return True
+        return urlsplit(origin).netloc.lower() == request.headers.get("host", "").lower()
 
     async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
@@ -251,75 +351,126 @@ class TokenProxy:
         except (asyncio.IncompleteReadError, asyncio.LimitOverrunError, TimeoutError):
             writer.close()
             return
-        lines = head.decode("latin-1").split("\r\n")
-        parts = lines[0].split(" ")
-        target = parts[1] if len(parts) >= 2 else "/"
-        headers = {}
-        for line in lines[1:]:
-            name, sep, value = line.partition(":")
-            if sep:
-                headers[name.strip().lower()] = value.strip()
-        ok, via_query = self._authorised(target, headers)
-        if not ok:
-            self.refused += 1
-            body = b"403 forbidden: this console needs its token (?token=...)\n"
-            writer.write(
-                b"HTTP/1.1 403 Forbidden\r\nContent-Type: text/plain\r\nConnection: close\r\n"
-                + f"Content-Length: {len(body)}\r\n\r\n".encode()
-                + body
-            )
-            await writer.drain()
-            writer.close()
-            return
-        upgrade = headers.get("upgrade", "").lower() == "websocket"
+        request = _Request(head)
+        ok, via_query = self._authorised(request)
         try:
-            up_reader, up_writer = await asyncio.open_connection("127.0.0.1", self.upstream_port)
-        except OSError:
-            writer.close()
-            return
-        if upgrade:
-            up_writer.write(head)
-            await up_writer.drain()
-            await asyncio.gather(
-                self._pipe(reader, up_writer), self._pipe(up_reader, writer), return_exceptions=True
-            )
-            return
-        kept = [ln for ln in lines[1:] if ln and not ln.lower().startswith("connection:")]
-        request = "\r\n".join([lines[0], *kept, "Connection: close", "", ""]).encode("latin-1")
-        up_writer.write(request)
-        await up_writer.drain()
-        try:
-            answer = await up_reader.readuntil(b"\r\n\r\n")
-        except (asyncio.IncompleteReadError, asyncio.LimitOverrunError):
-            writer.close()
-            up_writer.close()
-            return
-        a_lines = answer.decode("latin-1").split("\r\n")
-        length = None
-        out = [a_lines[0]]
-        for ln in a_lines[1:]:
-            if not ln or ln.lower().startswith("connection:"):
-                continue
-            if ln.lower().startswith("content-length:"):
-                length = int(ln.split(":", 1)[1])
-            out.append(ln)
-        out.append("Connection: close")
-        if via_query:
-            out.append(
-                f"Set-Cookie: {TOKEN_COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict"
-            )
-        writer.write("\r\n".join([*out, "", ""]).encode("latin-1"))
-        try:
-            if length is not None:
-                writer.write(await up_reader.readexactly(length))
+            if not ok:
+                self.refused += 1
+                await self._answer(
+                    writer, "403 Forbidden", b"403 forbidden: this console needs its token\n"
+                )
+            elif not self._same_origin(request):
+                self.refused += 1
+                await self._answer(writer, "403 Forbidden", b"403 forbidden: cross-origin\n")
+            elif request.path == KEY_PATH:
+                await self._key(request, reader, writer)
+            elif request.headers.get("upgrade", "").lower() == "websocket":
+                await self._websocket(head, reader, writer)
             else:
-                while chunk := await up_reader.read(65536):
-                    writer.write(chunk)
-            await writer.drain()
-        except (asyncio.IncompleteReadError, ConnectionError):
+                await self._forward(request, writer, via_query)
+        except (ConnectionError, asyncio.IncompleteReadError):
             pass
-        up_writer.close()
-        writer.close()
+        finally:
+            writer.close()
+
+    @staticmethod
+    async def _answer(
+        writer: asyncio.StreamWriter, status: str, body: bytes = b"", extra: str = ""
+    ) -> None:
+        writer.write(
+            f"HTTP/1.1 {status}\r\nContent-Type: text/plain\r\nConnection: close\r\n{extra}"
+            f"Content-Length: {len(body)}\r\n\r\n".encode("latin-1")
+            + body
+        )
+        await writer.drain()
+
+    async def _key(
+        self, request: _Request, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        if request.method != "POST":
+            await self._answer(writer, "405 Method Not Allowed", b"POST only\n", "Allow: POST\r\n")
+            return
+        # JSON only: another site's page cannot send it without a CORS preflight, never answered.
+        if request.headers.get("content-type", "").split(";")[0].strip() != "application/json":
+            await self._answer(writer, "415 Unsupported Media Type", b"application/json only\n")
+            return
+        try:
+            length = int(request.headers.get("content-length", "0"))
+        except ValueError:
+            length = -1
+        if not 0 < length <= _MAX_KEY_BODY:
+            await self._answer(writer, "400 Bad Request", b"bad Content-Length\n")
+            return
+        body = await asyncio.wait_for(reader.readexactly(length), 10.0)
+        try:
+            message = json.loads(body)
+            action, key = str(message["action"]), str(message.get("key", ""))
+        except (ValueError, KeyError, TypeError):
+            await self._answer(writer, "400 Bad Request", b"expected {action, key}\n")
+            return
+        accepted = self.on_key is not None and self.on_key(action, key)
+        if accepted:
+            await self._answer(writer, "204 No Content")
+        else:
+            await self._answer(writer, "400 Bad Request", f"refused: {action} {key!r}\n".encode())
+
+    async def _upstream(self) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        return await asyncio.open_connection("127.0.0.1", self.upstream_port)
+
+    async def _websocket(
+        self, head: bytes, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
+    ) -> None:
+        up_reader, up_writer = await self._upstream()
+        up_writer.write(head)
+        await up_writer.drain()
+        await asyncio.gather(
+            self._pipe(reader, up_writer), self._pipe(up_reader, writer), return_exceptions=True
+        )
+
+    async def _forward(
+        self, request: _Request, writer: asyncio.StreamWriter, via_query: bool
+    ) -> None:
+        page = request.method == "GET" and request.path in ("/", "/index.html")
+        up_reader, up_writer = await self._upstream()
+        try:
+            # The page uncompressed, so the keyboard script can go in.
+            up_writer.write(request.forwarded(("accept-encoding",) if page else ()))
+            await up_writer.drain()
+            answer = await up_reader.readuntil(b"\r\n\r\n")
+            a_lines = answer.decode("latin-1").split("\r\n")
+            length = None
+            out = [a_lines[0]]
+            for ln in a_lines[1:]:
+                name = ln.split(":", 1)[0].strip().lower()
+                if not ln or name == "connection":
+                    continue
+                if name == "content-length":
+                    length = int(ln.split(":", 1)[1])
+                    continue
+                out.append(ln)
+            if request.method == "HEAD":
+                body = b""
+                out.append(f"Content-Length: {length or 0}")
+            elif length is not None:
+                body = await up_reader.readexactly(length)
+            else:
+                chunks = []
+                while chunk := await up_reader.read(65536):
+                    chunks.append(chunk)
+                body = b"".join(chunks)
+            if page and a_lines[0].split(" ")[1:2] == ["200"] and b"</head>" in body:
+                body = body.replace(b"</head>", KEY_SCRIPT.encode() + b"</head>", 1)
+            if request.method != "HEAD":
+                out.append(f"Content-Length: {len(body)}")
+            out.append("Connection: close")
+            if via_query:
+                out.append(
+                    f"Set-Cookie: {TOKEN_COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict"
+                )
+            writer.write("\r\n".join([*out, "", ""]).encode("latin-1") + body)
+            await writer.drain()
+        finally:
+            up_writer.close()
 
     @staticmethod
     async def _pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
@@ -388,13 +539,11 @@ class ConsoleServer:
             raise LocoHarvError("the console needs viser: pip install 'locoharv[console]'") from exc
         self.session.start()
         self.session.wait_ready()
-        if self.public:
-            upstream = free_port()
-            self.server = viser.ViserServer(host="127.0.0.1", port=upstream, verbose=False)
-            self._proxy = TokenProxy(self.host, self.port, upstream, str(self.token))
-            self._proxy.start()
-        else:
-            self.server = viser.ViserServer(host=self.host, port=self.port, verbose=False)
+        self.server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+        # viser takes the next port if that one was taken meanwhile: ask which it has.
+        upstream = int(self.server.get_port())
+        self._proxy = TokenProxy(self.host, self.port, upstream, self.token, self._on_key)
+        self._proxy.start()
         # viser's share button tunnels the page through an outside relay: never for the console,
         # whatever a client asks (the handler looks the method up when a request comes in).
         self.server.gui.configure_theme(control_width="large", show_share_button=False)
@@ -473,21 +622,11 @@ class ConsoleServer:
             default = names[session.default_fruit()] if names else choices[0]
             self._fruit = gui.add_dropdown("fruit", choices, initial_value=default)
             self._button("harvest", lambda _: self._harvest())
-            self._button("abort", lambda _: session.abort())
-            self._button("reset", lambda _: session.reset())
-            self._button("re-run (H)", functools.partial(self._key, "h"))
-            self._button("give up (G)", functools.partial(self._key, "g"))
-        with gui.add_folder("drive"):
-            for label, key in (
-                ("forward (W)", "w"),
-                ("back (S)", "s"),
-                ("left (A)", "a"),
-                ("right (D)", "d"),
-                ("turn left (Q)", "q"),
-                ("turn right (E)", "e"),
-                ("stop", " "),
-            ):
-                self._button(label, functools.partial(self._key, key))
+            self._buttons("", {"abort": lambda: session.abort(), "reset": lambda: session.reset()})
+            self._buttons(
+                "prompt",
+                {"re-run (H)": lambda: session.key("h"), "give up (G)": lambda: session.key("g")},
+            )
         blank = np.zeros((48, 64, 3), np.uint8)
         self._camera_image = gui.add_image(
             snap.camera if snap.camera is not None else blank, label="wrist camera", format="jpeg"
@@ -495,13 +634,41 @@ class ConsoleServer:
         self._map_image = gui.add_image(
             top_down_map(session, snap), label="localisation (top-down)", format="png"
         )
+        with gui.add_folder("drive"):
+            gui.add_markdown(
+                "Hold **W A S D** (walk) or **Q E** (turn) on the keyboard, release to stop; "
+                "a button drives until *stop*."
+            )
+            for row in (
+                (("↺ Q", "q"), ("↑ W", "w"), ("↻ E", "e")),
+                (("← A", "a"), ("↓ S", "s"), ("→ D", "d")),
+            ):
+                self._buttons("", {label: functools.partial(session.key, k) for label, k in row})
+            self._button("stop (space)", functools.partial(self._key, " "))
         self._log = gui.add_markdown("")
 
     def _key(self, key: str, _event: Any = None) -> None:
         self.session.key(key)
 
+    def _on_key(self, action: str, key: str) -> bool:
+        """A keyboard event from the page's script (the proxy's thread)."""
+        session = self.session
+        if action == "down":
+            return session.key_down(key)
+        if action == "up":
+            return session.key_up(key)
+        if action == "release":
+            session.release_keys()
+            return True
+        return False
+
     def _button(self, label: str, callback: Callable[[Any], None]) -> None:
         self.server.gui.add_button(label).on_click(callback)
+
+    def _buttons(self, label: str, actions: dict[str, Callable[[], Any]]) -> None:
+        """A row of buttons (a viser button group), each running its action."""
+        group = self.server.gui.add_button_group(label, tuple(actions))
+        group.on_click(lambda event: actions[event.target.value]())
 
     def _harvest(self) -> None:
         names = self.session.fruit_names
@@ -606,7 +773,8 @@ class ConsoleServer:
         yaw = math.degrees(math.atan2(float(snap.X_WB[1, 0]), float(snap.X_WB[0, 0])))
         lx, ly = float(snap.X_map_B[0, 3]), float(snap.X_map_B[1, 3])
         lines = [
-            f"**mission**: {snap.status} · state **{snap.state}** · t = {snap.time:.1f} s",
+            f"**mission**: {snap.status} · state **{snap.state}** · t = {snap.time:.1f} s"
+            + (" (the twin waits: drive or harvest to run it)" if snap.status == "paused" else ""),
             f"**base (truth)**: x = {x:.3f} m, y = {y:.3f} m, yaw = {yaw:.1f}°",
             f"**base (LiDAR)**: x = {lx:.3f} m, y = {ly:.3f} m",
         ]
