@@ -1,13 +1,18 @@
 """The operator console end to end, in a real headless Chromium driven by Playwright.
 
-Each test saves a screenshot to ``artifacts/console/``. The browser is Debian's ``chromium``
+Each test saves screenshots to ``test-artifacts/console/`` (git-ignored): the whole page, and
+the GUI panel scrolled to its images (``*_panel.png``). The browser is Debian's ``chromium``
 (``scripts/system-deps.sh``), never a Playwright download. All traffic stays on 127.0.0.1: the
 token test binds 0.0.0.0 but only connects through loopback.
+
+The machine may be loaded (software WebGL, other jobs): the twin can run slower than real time,
+so the tests wait for the twin's state (with generous wall-time limits), never for fixed sleeps.
 """
 
 from __future__ import annotations
 
 import http.client
+import json
 import math
 import socket
 import time
@@ -23,6 +28,7 @@ playwright_sync = pytest.importorskip(
 )
 
 from locoharv.console import ConsoleConfig, ConsoleServer, ConsoleSession, free_port  # noqa: E402
+from locoharv.console.server import KEY_PATH  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -35,7 +41,7 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--no-first-run",
 ]
-ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "console"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "console"
 TERMINAL = ("finished", "aborted", "error")
 VIEWPORT = {"width": 960, "height": 640}
 # Chromium renders WebGL in software here, every animation frame, on the cores the twin needs:
@@ -50,11 +56,45 @@ SCENE, SEED = "lab", 1
 CONFIG = ConsoleConfig(scene=SCENE, seed=SEED, camera_period_s=1.0)
 
 
-def _shot(page: Any, name: str) -> Path:
+def _shot(page: Any, name: str, panel: bool = True) -> Path:
+    """The page as ``name.png``; with ``panel``, also the GUI panel scrolled to the wrist camera
+    and the map, as ``name_panel.png``."""
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
     page.screenshot(path=str(path))
+    if panel:
+        # The map is the panel's last large image: scroll the panel (not the page) to it.
+        page.evaluate(
+            "() => { const im = Array.from(document.images).filter(i => i.naturalWidth >= 320);"
+            " if (im.length) im[im.length - 1].scrollIntoView({block: 'end'});"
+            " window.scrollTo(0, 0); }"
+        )
+        time.sleep(0.5)
+        page.screenshot(path=str(ARTIFACTS / f"{name}_panel.png"))
+        page.evaluate(
+            "() => { const b = Array.from(document.querySelectorAll('button'))"
+            ".find(b => b.innerText === 'harvest'); if (b) b.scrollIntoView({block: 'center'});"
+            " window.scrollTo(0, 0); }"
+        )
     return path
+
+
+def _forward_m(snap: Any, X_WB0: Any) -> float:
+    """How far the base is ahead of ``X_WB0`` along that pose's heading [m]."""
+    yaw0 = math.atan2(float(X_WB0[1, 0]), float(X_WB0[0, 0]))
+    dx, dy = float(snap.X_WB[0, 3] - X_WB0[0, 3]), float(snap.X_WB[1, 3] - X_WB0[1, 3])
+    return dx * math.cos(yaw0) + dy * math.sin(yaw0)
+
+
+def _still(session: ConsoleSession, wall_s: float = 1.0) -> bool:
+    """The base has stopped: over ``wall_s`` of wall time it moves < 2 cm (Spot's standing
+    sway moves the body a little)."""
+    a = session.snapshot()
+    time.sleep(wall_s)
+    b = session.snapshot()
+    assert a is not None and b is not None
+    moved = float(abs(b.X_WB[:2, 3] - a.X_WB[:2, 3]).max())
+    return moved < 0.02
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +130,9 @@ def page(browser: Any, console: ConsoleServer) -> Iterator[Any]:
 def _context(browser: Any) -> Any:
     context = browser.new_context(viewport=VIEWPORT)
     context.add_init_script(THROTTLE_FRAMES)
+    # A click or a screenshot waits for the page's main thread, which software WebGL and a
+    # loaded machine can hold for many seconds.
+    context.set_default_timeout(90_000)
     return context
 
 
@@ -130,43 +173,91 @@ def test_console_page_shows_3d_view_and_camera(page: Any, console: ConsoleServer
     assert hi - lo > 60, "the 3D view is blank"
 
 
+def test_console_starts_paused(page: Any, console: ConsoleServer) -> None:
+    # Nothing pressed yet: the twin waits at its start, so a first harvest is reproducible.
+    snap = console.session.snapshot()
+    assert snap is not None and snap.status == "paused"
+    assert abs(snap.time - CONFIG.settle_s) < 1e-6
+    assert "the twin waits" in page.inner_text("body")
+
+
 def test_console_drive_forward_changes_pose(page: Any, console: ConsoleServer) -> None:
     session = console.session
     before = session.snapshot()
     assert before is not None
-    x0, y0 = float(before.X_WB[0, 3]), float(before.X_WB[1, 3])
-    yaw0 = math.atan2(float(before.X_WB[1, 0]), float(before.X_WB[0, 0]))
-    page.get_by_role("button", name="forward (W)").click()
-    time.sleep(2.0)
-    page.get_by_role("button", name="stop").click()
-    time.sleep(0.8)
+    X0 = before.X_WB.copy()
+    page.get_by_role("button", name="↑ W", exact=True).click()
+    assert _wait(lambda: _forward_m(session.snapshot(), X0) > 0.2, 30.0), "forward did not move"
+    page.get_by_role("button", name="stop (space)", exact=True).click()
+    assert _wait(lambda: _still(session), 20.0), "stop did not stop the base"
     after = session.snapshot()
-    assert after is not None
-    dx, dy = float(after.X_WB[0, 3]) - x0, float(after.X_WB[1, 3]) - y0
-    forward = dx * math.cos(yaw0) + dy * math.sin(yaw0)
-    assert forward > 0.2, f"the base moved {forward:.3f} m forward in 2 s at 0.3 m/s"
-    # Stopped: it no longer moves.
-    x1 = float(after.X_WB[0, 3])
-    time.sleep(0.6)
-    still = session.snapshot()
-    assert still is not None and abs(float(still.X_WB[0, 3]) - x1) < 0.02
+    assert after is not None and abs(float(after.X_WB[1, 3] - X0[1, 3])) < 0.05  # no drift
     # The page shows the new pose (the truth line of the status panel).
-    expected = f"x = {float(still.X_WB[0, 3]):.3f} m"
-    assert _wait(lambda: expected in page.inner_text("body"), 5.0), expected
+    expected = f"x = {float(after.X_WB[0, 3]):.3f} m"
+    assert _wait(lambda: expected in page.inner_text("body"), 10.0), expected
     _shot(page, "drive_forward")
 
 
-def test_console_harvest_runs_mission_to_terminal_state(page: Any, console: ConsoleServer) -> None:
+def test_console_keyboard_w_drives_while_held(page: Any, console: ConsoleServer) -> None:
     session = console.session
-    page.get_by_role("button", name="reset").click()
-    assert _wait(lambda: (s := session.snapshot()) is not None and s.time < 1.5, 10.0)
+    before = session.snapshot()
+    assert before is not None
+    X0, t0 = before.X_WB.copy(), before.time
+    page.mouse.click(300, 500)  # the 3D view has the focus, as when a person looks at it
+    page.keyboard.down("w")
+    try:
+        assert _wait(lambda: _forward_m(session.snapshot(), X0) > 0.2, 30.0), "W did not drive"
+        # Still held past the page's dead-man limit: the page refreshes the key, it drives on.
+        time.sleep(CONFIG.hold_timeout_s + 0.5)
+        mid = session.snapshot()
+        assert mid is not None
+        assert _wait(lambda: _forward_m(session.snapshot(), mid.X_WB) > 0.05, 20.0)
+        _shot(page, "keyboard_w_held", panel=False)
+    finally:
+        page.keyboard.up("w")
+    # Released: it stops, well before the dead-man limit would have stopped it.
+    assert _wait(lambda: _still(session), 20.0), "releasing W did not stop the base"
+    after = session.snapshot()
+    assert after is not None and after.time > t0
+    forward = _forward_m(after, X0)
+    assert forward > 0.25, f"W held moved the base {forward:.3f} m forward"
+    assert abs(float(after.X_WB[1, 3] - X0[1, 3])) < 0.05
+    # A W typed into a text field is text, not driving.
+    page.evaluate(
+        "() => { const i = document.createElement('input'); i.id = 'typing';"
+        " document.body.appendChild(i); i.focus(); }"
+    )
+    try:
+        still = session.snapshot()
+        assert still is not None
+        page.keyboard.type("wwww")
+        assert page.input_value("#typing") == "wwww"
+        time.sleep(2.0)
+        moved = _forward_m(session.snapshot(), still.X_WB)
+        assert abs(moved) < 0.02, f"typing w into a text field drove the base {moved:.3f} m"
+    finally:
+        page.evaluate("() => document.getElementById('typing').remove()")
+    _shot(page, "keyboard_w_released")
+
+
+def test_console_harvest_on_fruit_in_reach_succeeds(page: Any, console: ConsoleServer) -> None:
+    """Harvest, straight after reset, on the lab fruit in front of the robot: success.
+
+    Reproducible: after reset the twin waits at t = settle_s with its generator re-seeded, so
+    this run is the same every time (test_session.py checks that). Its outcome is the grasp
+    physics' verdict on this one seed; the test does not retry.
+    """
+    session = console.session
+    page.get_by_role("button", name="reset", exact=True).click()
+    assert _wait(lambda: (s := session.snapshot()) is not None and s.status == "paused", 20.0)
     # The lab's one fruit is selected by default: the rig in front of the robot.
     assert "fruit 0" in page.inner_text("body") or page.locator("input[value='fruit 0']").count()
-    page.get_by_role("button", name="harvest").click()
+    page.get_by_role("button", name="harvest", exact=True).click()
     assert _wait(lambda: session.snapshot().status == "running", 10.0)  # type: ignore[union-attr]
-    _wait(lambda: session.snapshot().state in ("harvest", "verify", "reset"), 40.0)  # type: ignore[union-attr]
+    _wait(lambda: session.snapshot().state in ("harvest", "verify", "reset"), 120.0)  # type: ignore[union-attr]
+    time.sleep(1.5)  # the page catches up (paths, detected fruit, camera)
     _shot(page, "harvest_running")
-    assert _wait(lambda: session.snapshot().status in TERMINAL, 70.0), "mission did not end"  # type: ignore[union-attr]
+    assert _wait(lambda: session.snapshot().status in TERMINAL, 240.0), "mission did not end"  # type: ignore[union-attr]
     snap = session.snapshot()
     assert snap is not None
     assert snap.status == "finished", snap.outcome
@@ -178,41 +269,55 @@ def test_console_harvest_runs_mission_to_terminal_state(page: Any, console: Cons
     assert "nbv" in visited and "reset" in visited
     outcome = next(e for e in reversed(mission.log) if e["event"] == "outcome")
     print(f"console harvest: states {visited}; outcome {outcome['message']}")
-    assert _wait(lambda: "state done" in page.inner_text("body"), 5.0)
+    assert _wait(lambda: "state done" in page.inner_text("body"), 10.0)
     assert outcome["outcome"] in page.inner_text("body")
     _shot(page, "harvest_done")
+    assert outcome["outcome"] == "success", f"the harvest failed: {snap.outcome}"
 
 
 def test_console_prompt_shows_and_give_up_ends_the_attempt(
     page: Any, console: ConsoleServer
 ) -> None:
     session = console.session
-    page.get_by_role("button", name="reset").click()
-    assert _wait(lambda: (s := session.snapshot()) is not None and s.time < 1.5, 10.0)
+    page.get_by_role("button", name="reset", exact=True).click()
+    assert _wait(lambda: (s := session.snapshot()) is not None and s.status == "paused", 20.0)
     # Walk 0.9 m right of the rig: the fruit is out of the Spot arm's reach.
-    page.get_by_role("button", name="right (D)").click()
-    assert _wait(lambda: session.snapshot().X_WB[1, 3] < -0.9, 10.0)  # type: ignore[union-attr]
-    page.get_by_role("button", name="stop").click()
-    page.get_by_role("button", name="harvest").click()
-    assert _wait(lambda: session.snapshot().status == "prompt", 30.0)  # type: ignore[union-attr]
+    page.get_by_role("button", name="→ D", exact=True).click()
+    assert _wait(lambda: session.snapshot().X_WB[1, 3] < -0.9, 60.0)  # type: ignore[union-attr]
+    page.get_by_role("button", name="stop (space)", exact=True).click()
+    page.get_by_role("button", name="harvest", exact=True).click()
+    assert _wait(lambda: session.snapshot().status == "prompt", 60.0)  # type: ignore[union-attr]
     snap = session.snapshot()
     assert snap is not None and snap.state == "wait" and "reposition" in snap.prompt
-    assert _wait(lambda: "operator prompt" in page.inner_text("body"), 5.0)
+    assert _wait(lambda: "operator prompt" in page.inner_text("body"), 10.0)
     _shot(page, "prompt")
-    page.get_by_role("button", name="give up (G)").click()
-    assert _wait(lambda: session.snapshot().status in TERMINAL, 30.0)  # type: ignore[union-attr]
+    page.get_by_role("button", name="give up (G)", exact=True).click()
+    assert _wait(lambda: session.snapshot().status in TERMINAL, 60.0)  # type: ignore[union-attr]
     snap = session.snapshot()
     assert snap is not None and snap.status == "finished"
     assert snap.outcome.startswith("out_of_workspace"), snap.outcome
 
 
-def _status(port: int, path: str, headers: dict[str, str] | None = None) -> tuple[int, Any]:
+def _status(
+    port: int,
+    path: str,
+    headers: dict[str, str] | None = None,
+    method: str = "GET",
+    body: bytes | None = None,
+) -> tuple[int, Any]:
     conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
-    conn.request("GET", path, headers=headers or {})
+    conn.request(method, path, body=body, headers=headers or {})
     response = conn.getresponse()
-    response.read()
+    response.body = response.read()
     conn.close()
     return response.status, response
+
+
+def _key_status(port: int, headers: dict[str, str] | None = None, key: str = "w") -> int:
+    """POST a key-down to the console's key endpoint; the answer's status."""
+    body = json.dumps({"action": "down", "key": key}).encode()
+    all_headers = {"Content-Type": "application/json", **(headers or {})}
+    return _status(port, KEY_PATH, all_headers, "POST", body)[0]
 
 
 def _websocket_status(port: int, cookie: str | None) -> bytes:
@@ -241,21 +346,38 @@ def test_console_refuses_requests_without_token_off_loopback(browser: Any) -> No
         assert _status(port, "/?token=wrong")[0] == 403
         assert _status(port, "/", {"Cookie": "locoharv_token=wrong"})[0] == 403
         assert b" 403 " in _websocket_status(port, None)
+        # The keyboard endpoint too: no key reaches the twin without the token.
+        assert _key_status(port) == 403
+        assert _key_status(port, {"Cookie": "locoharv_token=wrong"}) == 403
+        assert _key_status(port, key="h") == 403
+        snap = session.snapshot()
+        assert snap is not None and snap.status == "paused", "a refused key drove the twin"
         # With it: the page, a cookie for the websocket, and the websocket upgrade.
         status, response = _status(port, f"/?token={token}")
         assert status == 200
         assert f"locoharv_token={token}" in (response.getheader("Set-Cookie") or "")
         assert b" 101 " in _websocket_status(port, f"locoharv_token={token}")
+        # The page carries the keyboard script; the key endpoint takes a key with the token,
+        # refuses one from another site's page, and refuses keys that mean nothing.
+        assert KEY_PATH.encode() in response.body
+        cookie = {"Cookie": f"locoharv_token={token}"}
+        assert _key_status(port, {**cookie, "Origin": "http://evil.example"}) == 403
+        assert _key_status(port, cookie, key="x") == 400
+        assert _key_status(port, cookie, key="w") == 204
+        assert _wait(lambda: session.snapshot().status == "idle", 20.0)  # type: ignore[union-attr]
+        body = json.dumps({"action": "release", "key": ""}).encode()
+        headers = {**cookie, "Content-Type": "application/json"}
+        assert _status(port, KEY_PATH, headers, "POST", body)[0] == 204
         # The browser: refused without the token, the live console with it.
         context = _context(browser)
         pg = context.new_page()
         refused = pg.goto(f"http://127.0.0.1:{port}/")
         assert refused is not None and refused.status == 403
-        _shot(pg, "token_refused")
+        _shot(pg, "token_refused", panel=False)
         pg.goto(f"http://127.0.0.1:{port}/?token={token}")
         pg.wait_for_selector("canvas", timeout=30_000)
         pg.get_by_text("Connected").wait_for(timeout=30_000)
-        _shot(pg, "token_accepted")
+        _shot(pg, "token_accepted", panel=False)
         context.close()
     finally:
         server.stop()
