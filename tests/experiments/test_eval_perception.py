@@ -3,11 +3,17 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 
 from locoharv.cli import main
-from locoharv.experiments.eval_perception import OracleDetector, evaluate_perception
+from locoharv.experiments.eval_perception import (
+    OracleDetector,
+    evaluate_perception,
+    ultralytics_reference,
+)
+from locoharv.perception.detector import OnnxSegmenter
 
 
 @pytest.mark.slow
@@ -30,3 +36,18 @@ def test_eval_perception_cli_writes_the_issue_keys(tmp_path) -> None:
         assert 0.0 <= r[key] <= 1.0
     assert {"median", "p90"} <= set(r["position_error_mm"])
     assert "median" in r["axis_error_deg"]
+    # The targets' fruit filter is stated, and the scores over every labelled fruit are kept.
+    assert r["target_filter"]["distance_m"] == [0.3, 1.0]
+    assert r["all_fruit"]["truth_instances"] >= r["truth_instances"]
+
+
+def test_bench_without_the_train_extra_says_why(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    """No ultralytics: no comparison, and a note naming the extra instead of a crash."""
+    monkeypatch.setitem(sys.modules, "ultralytics", None)  # import now raises ImportError
+    monkeypatch.setenv("YOLO_OFFLINE", "0")  # restored afterwards (the import attempt sets it)
+    monkeypatch.setenv("YOLO_CONFIG_DIR", str(tmp_path))
+    model, note = ultralytics_reference(OnnxSegmenter())
+    assert model is None
+    assert "pip install 'locoharv[train]'" in note
+    model, note = ultralytics_reference(OracleDetector())
+    assert model is None and "not an ONNX model" in note
