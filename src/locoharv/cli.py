@@ -391,10 +391,12 @@ def cmd_eval_perception(args: argparse.Namespace) -> int:
     table.add_row("mask mAP50 (target fruit)", f"{result['mask_map50']:.3f}", ">= 0.95")
     table.add_row("mask mAP50-95 (target fruit)", f"{result['mask_map50_95']:.3f}", "")
     table.add_row("recall (target fruit)", f"{result['recall']:.3f}", ">= 0.95")
-    al = result["all_fruit"]
-    table.add_row(
-        "all labelled fruit: mAP50 / recall", f"{al['mask_map50']:.3f} / {al['recall']:.3f}", ""
-    )
+    for label, key in (
+        ("all fruit but tiny or cut: mAP50 / recall", "all_fruit"),
+        ("target fruit + border-cut ones: mAP50 / recall", "target_fruit_with_border_cut"),
+    ):
+        sub = result[key]
+        table.add_row(label, f"{sub['mask_map50']:.3f} / {sub['recall']:.3f}", "")
     pe, ae = result["position_error_mm"], result["axis_error_deg"]
     table.add_row(
         "position error median / p90 [mm]", f"{pe['median']:.1f} / {pe['p90']:.1f}", "<= 5 / <= 15"

@@ -9,9 +9,9 @@ truth:
   and at least 30 px;
 - masks: COCO mask mAP50 and mAP50-95, recall at IoU 0.5, over target fruit. Every other fruit
   in view is "ignore" truth (COCO's crowd/area-range rule): missing it costs nothing and
-  detecting it is neither a true nor a false positive. The same scores over every labelled
-  fruit (all but tiny or border-cut ones, as in the training labels) are reported as
-  ``all_fruit``;
+  detecting it is neither a true nor a false positive. The same scores over every fruit but
+  tiny or border-cut ones are reported as ``all_fruit``, and over the target fruit plus those
+  cut by the border that otherwise qualify as ``target_fruit_with_border_cut``;
 - poses, for the target fruit matched by a detection: position error of the corrected centre
   (and of the paper's plain centroid) against the true centre — the midpoint of the fruit's
   long axis, the planner's target — and the angle between estimated and true long axes.
@@ -117,13 +117,14 @@ def _truth(frame: RgbdFrame, info: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def _is_target(t: dict[str, Any]) -> bool:
-    """A fruit the targets are stated for (module docstring)."""
+def _is_target(t: dict[str, Any], count_border_cut: bool = False) -> bool:
+    """A fruit the targets are stated for (module docstring); ``count_border_cut`` keeps fruit
+    cut by the image border that otherwise qualify."""
     dist = float(np.linalg.norm(t["center"]))
     return bool(
         DISTANCE_RANGE_M[0] <= dist <= DISTANCE_RANGE_M[1]
         and t["visible_fraction"] >= MIN_VISIBLE_FRACTION
-        and not t["truncated"]
+        and (count_border_cut or not t["truncated"])
         and t["pixels"] >= MIN_INSTANCE_PX
     )
 
@@ -139,6 +140,7 @@ def evaluate_perception(
     cfg = RandomizationConfig()
     frames: list[FrameMatches] = []
     frames_all: list[FrameMatches] = []
+    frames_cut: list[FrameMatches] = []
     pos_err: list[float] = []
     centroid_err: list[float] = []
     axis_err: list[float] = []
@@ -161,10 +163,12 @@ def evaluate_perception(
         target = np.array([_is_target(t) for t in truth], dtype=bool)
         m = match_frame(det.masks, det.scores, t_masks, ~target)
         frames.append(m)
-        labelled = np.array(
+        unlabelled = np.array(
             [t["pixels"] < MIN_INSTANCE_PX or t["truncated"] for t in truth], dtype=bool
         )
-        frames_all.append(match_frame(det.masks, det.scores, t_masks, labelled))
+        frames_all.append(match_frame(det.masks, det.scores, t_masks, unlabelled))
+        with_cut = np.array([_is_target(t, count_border_cut=True) for t in truth], dtype=bool)
+        frames_cut.append(match_frame(det.masks, det.scores, t_masks, ~with_cut))
         by_detection = {f.detection: f for f in out.result.fruits}
         for d, j in enumerate(m.matched_truth):
             if j < 0 or d not in by_detection or not target[j]:
@@ -185,6 +189,7 @@ def evaluate_perception(
             progress(i + 1, images)
     ap = mask_ap(frames)
     ap_all = mask_ap(frames_all)
+    ap_cut = mask_ap(frames_cut)
 
     def q(values: list[float], p: float) -> float:
         return float(np.percentile(values, p)) if values else float("nan")
@@ -212,6 +217,12 @@ def evaluate_perception(
             "mask_map50_95": ap_all["map50_95"],
             "recall": ap_all["recall"],
             "truth_instances": sum(f.n_truth for f in frames_all),
+        },
+        "target_fruit_with_border_cut": {
+            "mask_map50": ap_cut["map50"],
+            "mask_map50_95": ap_cut["map50_95"],
+            "recall": ap_cut["recall"],
+            "truth_instances": sum(f.n_truth for f in frames_cut),
         },
         "seconds": time.perf_counter() - t0,
     }
