@@ -26,5 +26,5 @@ servos:
   - {id: 8, joint: right_j1, offset: 166, direction: -1, ticks_per_rad: 238.73, limits: [-3.4, 0.6]}
   - {id: 9, joint: right_j2, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-1.6, 1.6]}
   - {id: 10, joint: right_j3, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-2.0, 2.0]}
-  - {id: 11, joint: cage, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-0.35, 0.9]}
+  - {id: 11, joint: cage, offset: 303, direction: 1, ticks_per_rad: 238.73, limits: [-1.05, 2.7]}
   - {id: 12, joint: roll, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-2.0944, 2.0944]}

@@ -234,13 +234,13 @@ def _highest_point(checker: CollisionChecker, q: dict) -> float:
 
 
 def test_pincher_on_the_peduncle_needs_the_grasp_acm(lab: World) -> None:
-    """Lab world: move the base so that the fixed jaw sits on the fruit's grasp point."""
+    """Lab world: move the base so that a jaw pad sits on the fruit's grasp point."""
     fruit = lab.fruits[0]
     checker = ready_checker(lab.model)
     q = {"left_arm": dac.LEFT_ARM.extended}
     checker.is_valid(q)
     d, m = checker.data, checker.model
-    jaw = d.geom_xpos[m.geom("left_jaw_fixed_a").id].copy()  # a plate of the fixed V
+    jaw = d.geom_xpos[m.geom("left_jaw_pad_0").id].copy()  # a pad of the servo-side jaw
     grasp = d.site_xpos[m.site(fruit.grasp_site).id].copy()
     checker.set_state(checker.qpos, mocap_pos=d.mocap_pos + (grasp - jaw))
     assert not checker.is_valid(q)
@@ -276,8 +276,10 @@ def test_set_state_copies_a_simulated_state(lab: World) -> None:
 
 def test_an_occupied_voxel_box_blocks_a_configuration(robot_model: mujoco.MjModel) -> None:
     extended = {"left_arm": dac.LEFT_ARM.extended, "right_arm": dac.RIGHT_ARM.extended}
-    tool = site_position(ready_checker(robot_model), "left_ee", extended)
-    occupancy = BoxOccupancy(tool - 0.01, tool + 0.01, resolution_m=0.02)
+    plain = ready_checker(robot_model)
+    plain.is_valid(extended)
+    pad = plain.data.geom_xpos[robot_model.geom("left_jaw_pad_0").id].copy()  # a pincher pad
+    occupancy = BoxOccupancy(pad - 0.01, pad + 0.01, resolution_m=0.02)
     assert isinstance(occupancy, OccupancyQuery)
     checker = ready_checker(robot_model, occupancy=occupancy)
     assert not checker.is_valid(extended)

@@ -1,5 +1,6 @@
 """The whole tri-manual plan on random lab worlds: every motion meets its target and limits and
-is collision-free when re-checked at 4x finer resolution (0.25° per step)."""
+is collision-free when re-checked at 4x finer resolution (0.25° per step) without the planner's
+clearance (penetration only)."""
 
 from __future__ import annotations
 
@@ -11,10 +12,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from locoharv.planning.collision import CAGE_BODIES, PINCHER_BODIES
+from locoharv.planning.collision import CAGE_BODIES, PINCHER_BODIES, CollisionChecker
 from locoharv.planning.paths import arm_limits
 from locoharv.planning.planner import FruitBodies, TriManualPlanner
 from locoharv.planning.sequence import FruitTarget, harvest_targets
+from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
 from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.scene import load_scene
@@ -55,7 +57,13 @@ def _plan(seed: int):
 @given(seed=st.integers(min_value=0, max_value=10_000))
 def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
     world, planner, view, fruit, plan = _plan(seed)
-    checker = planner.checker
+    assert planner.checker.margin_m > 0
+    checker = CollisionChecker(world.model)  # exact: no clearance margin
+    checker.set_state(
+        planner.checker.qpos, planner.checker.data.mocap_pos, planner.checker.data.mocap_quat
+    )
+    for arm, design in (("left_arm", dac.LEFT_ARM), ("right_arm", dac.RIGHT_ARM)):
+        checker.set_arm(arm, design.folded)
     # The Spot arm's path, re-checked finely with the small arms folded.
     traj = view.trajectory
     for a, b in itertools.pairwise(traj.positions):

@@ -45,7 +45,7 @@ def test_left_target_is_the_cage_target_translated_along_the_fruit_axis() -> Non
     d = t["left_arm"]["grasp"].position_M - t["right_arm"]["cage"].position_M
     np.testing.assert_allclose(d[:2], 0.0, atol=1e-12)  # T is a translation along the axis
     assert d[2] == pytest.approx(
-        0.10 * (0.5 + cfg.cage_below_centre_fraction)
+        0.10 * (0.5 - cfg.cage_grip_above_centre_fraction)
         + dac.CAGE_FINGERTIP_ABOVE_TOOL_M
         + cfg.grasp_above_fruit_m
     )

@@ -72,13 +72,17 @@ DEFAULT_RETRIES = 2
 # as fighting (a slipped horn or a mis-calibration) [rad]: 5° (about 21 ticks).
 TANDEM_TOLERANCE_RAD = math.radians(5.0)
 # End-effector servo angle ranges [rad]: the pincher's pinion turns travel / radius for a full
-# close; the cage fingers and the roll ring use their design ranges directly.
+# close; the cage servo turns CAGE_GEAR_RATIO times the fingers' range; the roll ring uses its
+# design range directly.
 END_EFFECTOR_RANGES_RAD: dict[str, tuple[float, float]] = {
     "pincher": (
         dac.PINCHER_OPEN_M / dac.PINCHER_PINION_RADIUS_M,
         dac.PINCHER_CLOSED_M / dac.PINCHER_PINION_RADIUS_M,
     ),
-    "cage": dac.CAGE_CLOSE_RANGE_RAD,
+    "cage": (
+        dac.CAGE_GEAR_RATIO * dac.CAGE_CLOSE_RANGE_RAD[0],
+        dac.CAGE_GEAR_RATIO * dac.CAGE_CLOSE_RANGE_RAD[1],
+    ),
     "roll": dac.CAGE_ROLL_RANGE_RAD,
 }
 # Which end effectors take a close fraction in [0, 1] (the others an angle [rad]).

@@ -80,7 +80,7 @@ FloatArray = NDArray[np.float64]
 # Body names of LocoHarv-3 (robot/model.py).
 ROBOT_ROOT_BODY = "body"
 # The pincher: the fixed jaw lives on the last left link, the moving jaw is its own body.
-PINCHER_BODIES: tuple[str, ...] = ("left_arm_link4", "left_jaw")
+PINCHER_BODIES: tuple[str, ...] = ("left_arm_link4", "left_jaw", "left_jaw_b")
 # The rotary end-effector: the ring and its three fingers (not the bracket on right_arm_link3,
 # which should never touch the fruit).
 CAGE_BODIES: tuple[str, ...] = ("right_ring", "right_finger0", "right_finger1", "right_finger2")

@@ -83,13 +83,15 @@ class PathConfig:
         planner_time_s: RRTConnect time limit [s]; it returns as soon as it finds a path, so the
             limit only matters for hard queries (a pincher slipping in beside a stem takes ~0.3 s
             of 1° edge checks) and for a loaded machine.
-        max_step_rad: largest joint step between two checked states on an edge [rad].
+        max_step_rad: largest joint step between two checked states on an edge [rad]: at 0.5°
+            the pincher moves under 8 mm, which the planner's clearance
+            (``PlannerConfig.clearance_m``) covers.
         simplify: shortcut and reduce the RRTConnect path (straight paths need none).
         seed: seed for OMPL's random numbers, for reproducible paths; None leaves OMPL's own.
     """
 
     planner_time_s: float = 2.0
-    max_step_rad: float = math.radians(1.0)
+    max_step_rad: float = math.radians(0.5)
     simplify: bool = True
     seed: int | None = 0
 

@@ -57,11 +57,24 @@ class FruitBodies:
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    """Settings of the whole planner."""
+    """Settings of the whole planner.
+
+    Attributes:
+        nbv: next-best-view settings.
+        paths: path planner settings.
+        sequence: harvest sequence geometry and timing.
+        clearance_m: every planned configuration keeps this far from obstacles [m] (the
+            allowed grasp contacts excepted). Paths are checked at discrete steps
+            (``PathConfig.max_step_rad``): a point that moves at most δ between two checks, both
+            at least this clear, comes at most δ / 2 closer in between, and at 0.5° per joint
+            the pincher moves under 8 mm (without a clearance, re-checks at 0.25° found its pads
+            grazing the stem by 0.2 mm between two 1° checks).
+    """
 
     nbv: NbvConfig = field(default_factory=NbvConfig)
     paths: PathConfig = field(default_factory=PathConfig)
     sequence: SequenceConfig = field(default_factory=SequenceConfig)
+    clearance_m: float = 0.004
 
 
 @dataclass(frozen=True)
@@ -83,7 +96,9 @@ class TriManualPlanner:
         occupancy: OccupancyQuery | None = None,
     ) -> None:
         self.config = config or PlannerConfig()
-        self.checker = CollisionChecker(model, occupancy=occupancy)
+        self.checker = CollisionChecker(
+            model, occupancy=occupancy, margin_m=self.config.clearance_m
+        )
         self._base_acm = self.checker.acm
 
     def set_state(
@@ -190,5 +205,5 @@ class TriManualPlanner:
             vel,
             acc,
             self.config.paths,
-            check_motion=self.checker.motion_validity(arm),
+            check_motion=self.checker.motion_validity(arm, self.config.paths.max_step_rad),
         )

@@ -16,9 +16,9 @@ step: pincher–peduncle while pinching, cage–fruit while encircling. A step t
 Task-space targets (all in the mount frame M, the fruit hanging along −axis):
 - ``grasp``: the peduncle, ``grasp_above_fruit_m`` above the fruit's top: X_L^G = T(X_R^G) is
   this translation along the fruit axis from the cage target, with a horizontal approach;
-- ``pregrasp``: beside the grasp along the pincher's closing axis (its V-jaws take the stem
-  sideways);
-- ``cage``: the fruit's widest section, on its axis (X_R^G);
+- ``pregrasp``: straight behind the grasp along the pincher's approach (the open jaws take the
+  stem between their tips);
+- ``cage``: just above the fruit's centre, on its axis (X_R^G), where the fingertips close;
 - ``pre_encircle``: below the fruit on its axis, clear of it;
 - ``retract``: the right arm lowered and pulled back with the fruit; the left arm backed off.
 """
@@ -128,14 +128,17 @@ class SequenceConfig:
 
     Attributes:
         grasp_above_fruit_m: pincher target above the fruit's top, on its axis [m].
-        pregrasp_backoff_m: pre-grasp distance beside the grasp, along the pincher's closing
-            axis [m]: inside the open moving jaw, clear of the fixed one.
-        pre_encircle_below_m: cage below the fruit's bottom before encircling [m].
-        cage_below_centre_fraction: the fruit's widest section below its centre, as a fraction
-            of its length (a pear-shaped avocado is widest below the middle: 0.13 L for the
-            twin's shape). The cage is placed so that its fingertips, where it first grips,
-            close on that section: fingers closing on the upper taper wedge the fruit down and
-            pull it off its stem instead of holding it.
+        pregrasp_backoff_m: pre-grasp distance behind the grasp, along the pincher's approach
+            [m]: the jaws' tips (19 mm ahead of the grooves) clear of the stem.
+        pre_encircle_below_m: cage tool point below the fruit's bottom before encircling [m]:
+            the open fingers reach 4 cm above it, so their tips start 1.5 cm below the fruit.
+        cage_grip_above_centre_fraction: where the cage's fingertips close, above the fruit's
+            centre, as a fraction of its length. The pear-shaped avocado is widest 0.13 L below
+            its centre; fingertips closing on or below that section squeeze the fruit up and out
+            of the cage once it is free (the dry runs lost it from the tips as the arm folded),
+            while tips closing above it, on the upper body, hold the fruit in a basket. Their
+            downward wedge on the upper taper (under 3 × 11 N × sin 30°) stays well below the
+            abscission's pull threshold now that the pincher holds the stem.
         retract_m: how far the cage moves down and back with the fruit [m].
         detach_roll_rad: cage roll that twists the fruit off [rad]: most of the roll servo's
             240°, since the 3-4 cm of pedicel between pincher and fruit twists at about
@@ -145,9 +148,9 @@ class SequenceConfig:
     """
 
     grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
-    pregrasp_backoff_m: float = 0.022
-    pre_encircle_below_m: float = 0.035
-    cage_below_centre_fraction: float = 0.13
+    pregrasp_backoff_m: float = 0.06
+    pre_encircle_below_m: float = 0.055
+    cage_grip_above_centre_fraction: float = 0.05
     retract_m: float = 0.08
     detach_roll_rad: float = math.radians(200.0)
     end_effector_time_s: float = 0.8
@@ -201,18 +204,17 @@ def harvest_targets(fruit: FruitTarget, config: SequenceConfig) -> dict[str, dic
     """
     a = fruit.axis_M / np.linalg.norm(fruit.axis_M)
     L = fruit.length_m
-    widest = fruit.center_M - a * config.cage_below_centre_fraction * L
-    cage = widest - a * dac.CAGE_FINGERTIP_ABOVE_TOOL_M
+    grip = fruit.center_M + a * config.cage_grip_above_centre_fraction * L
+    cage = grip - a * dac.CAGE_FINGERTIP_ABOVE_TOOL_M
     grasp = fruit.center_M + a * (L / 2 + config.grasp_above_fruit_m)
     shoulder = np.array(dac.LEFT_SHOULDER_M)
     approach = grasp - shoulder
     approach[2] = 0.0
     approach /= max(float(np.linalg.norm(approach)), 1e-9)
-    # The pincher's V-jaws take the stem along their closing axis (the tool's y, horizontal and
-    # across the approach): the pre-grasp sits beside the stem, which then slides into the
-    # fixed V's groove (dual_arm_constants, "The pincher").
-    across = np.array([-approach[1], approach[0], 0.0])
-    pregrasp = grasp - config.pregrasp_backoff_m * across
+    # The open jaws take the stem between their tips as the pincher moves forward along its tool
+    # x (horizontal, away from the shoulder): the pre-grasp is straight behind the grasp
+    # (dual_arm_constants, "Left pincher").
+    pregrasp = grasp - config.pregrasp_backoff_m * approach
     # Below the fruit's bottom, clear of it by pre_encircle_below_m (the fingers reach 2 cm above
     # the cage's tool point).
     pre_encircle = fruit.center_M - a * (L / 2 + config.pre_encircle_below_m)

@@ -209,44 +209,60 @@ MOUNT_MASS_KG = 0.64
 MOUNT_BOX_CENTER_M = (-0.045, 0.0, -0.01)
 MOUNT_BOX_HALF_M = (0.045, 0.05, 0.055)
 
-# Left pincher: one LX-16A-driven jaw closing on a fixed jaw, along the tool frame's y axis.
-# The pincher: two interdigitated V-groove jaws (the fixed one above, the moving one below, so
-# their arms pass each other), the moving one on a rack driven by the LX-16A through a 20 mm
-# pinion: up to 1.7 / 0.02 = 85 N of pinch at 0.12 m/s. The V matters: a round stem of radius r
-# pinched between flat pads holds a twist of only μ F r (0.9 × 85 N × 3.5 mm = 0.27 N·m, and the
-# twin shows it spinning in the jaws before the abscission's 0.4 N·m); in a V of half-angle θ
-# the normal forces are F / sin θ, so a 60° V (θ = 30°) holds 2 μ F r = 0.54 N·m.
-PINCHER_PINION_RADIUS_M = 0.02
-PINCHER_V_HALF_ANGLE_RAD = math.radians(30.0)
-PINCHER_V_ARM_M = 0.022  # length of each arm of a V [m]
+# Left pincher: a parallel gripper whose two jaws close symmetrically on the peduncle along the
+# tool frame's y axis, both racks driven by one LX-16A through a 10 mm pinion (one rack on each
+# side of it, the usual single-servo parallel gripper): the servo's 1.7 N·m makes 170 N of rack
+# force, 85 N of pinch on each side, at 0.06 m/s per jaw. Symmetric jaws centre the stem on the
+# tool point whatever side it starts on, so the capture range is the open gap either way.
+# The pads are flat, each with a shallow V-notch in its middle (groove along z, the stem's
+# direction; faces 60° off the closing axis, so the notch neither jams the stem nor has edges that
+# could meet the other jaw's). A round stem of radius r pinched between the flats holds a twist of
+# 2 μ F r (0.54 N·m at 85 N and 3.5 mm, over the abscission's 0.4 N·m); seated in both notches, on
+# four faces, 2 μ F r / cos 30° = 0.62 N·m. The stem enters between the open jaws' tips as the
+# pincher moves forward along its tool x (the first design, interdigitated 60° V's, had to take
+# the stem sideways through a plate: the dry runs showed it knocked the stem away and missed it;
+# docs/planning.md).
+PINCHER_PINION_RADIUS_M = 0.008
+PINCHER_V_HALF_ANGLE_RAD = math.radians(60.0)  # each notch face's angle from the closing axis
+PINCHER_NOTCH_DEPTH_M = 0.0  # notch depth behind the flat [m]
+PINCHER_PAD_HALF_LENGTH_M = 0.019  # the pad reaches this far either side of the notch [m]
 PINCHER_V_PLATE_M = 0.003  # plate half-thickness [m]
-# Groove bottoms: the fixed one 7 mm to the right of the tool point (a 3.5 mm-radius stem in a
-# 30° V sits 7 mm from the bottom, i.e. on the tool point); the moving one 40 mm to its left when
-# open. Closing travel 34 mm: from a 6 mm-radius twig down to a bare 1.5 mm stalk.
-PINCHER_FIXED_GROOVE_Y_M = -0.007
-PINCHER_OPEN_GROOVE_Y_M = 0.033
+# Each jaw's notch bottom is this far from the tool point when open [m]: the flats then leave a
+# 56 mm gap (the stem may arrive ±20 mm off the tool point). Closing travel per jaw 28 mm, until
+# the flats meet (stems down to 1.7 mm radius are held in the notches).
+PINCHER_OPEN_GROOVE_Y_M = 0.030
 PINCHER_OPEN_M = 0.0
-PINCHER_CLOSED_M = 0.034
+PINCHER_CLOSED_M = 0.028
 PINCHER_JAW_LENGTH_M = 0.045
-# Height of each V (the fixed above the tool point, the moving below) [m]. The stem is vertical,
-# so a vertical error of the pincher only changes where along the stem it grips; what the height
-# of the lower V decides is its clearance above the fruit's shoulder. Measured in the twin
-# (scripts/dry_run_harvest.py): Spot's standing sway moves the hand ±6-8 mm against the lab's
-# fixed frame, the stem slides that far in the jaws, and a 16 mm lower V (6 mm above the fruit's
-# top at the 22 mm grasp) then squeezes the tapered neck, wedging the fruit down off its stem:
-# a 41 N pull detachment. 8 mm V's leave 14 mm of clearance.
+# The rack-and-pinion coupling of the two jaws, and the linkage that closes the cage's three
+# fingers from one servo (MuJoCo solref, solimp of the joint equalities): the fastest time
+# constant the 2 ms step resolves and an impedance near 1, so that the coupled parts differ by
+# under a millimetre at full load (a PLA gear train's backlash and flex). MuJoCo's default
+# (0.02 s, 0.9-0.95) let a loaded finger give way by several degrees and chatter on the fruit.
+PINCHER_RACK_SOLREF = (0.004, 1.0)
+PINCHER_RACK_SOLIMP = (0.999, 0.9999, 0.001, 0.5, 2.0)
+# Half height of the pads (both jaws at the same height, centred on the tool point) [m]. The stem
+# is vertical, so a vertical error of the pincher only changes where along the stem it grips; what
+# the pads' height decides is their clearance above the fruit's shoulder: 22 mm above the fruit's
+# top, 8 mm pads leave 14 mm (the twin showed a pad squeezing the tapered neck wedges the fruit
+# down off its stem: a pull detachment).
 PINCHER_JAW_HALF_HEIGHT_M = 0.008
 # Rotary end-effector: a ring about the tool z axis carrying three fingers that close inward.
 # Ring radius 55 mm clears the widest fruit (0.72 × 12 cm = 86 mm) by 12 mm; open, the fingers
 # splay outward (−0.35 rad) so the cage rises around a swinging fruit with margin; the ring is
 # carried from underneath (a turntable), so the fingers never meet their own bracket.
 CAGE_RING_RADIUS_M = 0.055
-CAGE_FINGER_LENGTH_M = 0.05
+CAGE_FINGER_LENGTH_M = 0.07
 # The ring sits this far below the cage's tool point, along its axis [m]; the fingertips reach
 # CAGE_FINGERTIP_ABOVE_TOOL_M above it, and that is where a closing cage first grips.
 CAGE_RING_BELOW_TOOL_M = 0.03
 CAGE_FINGERTIP_ABOVE_TOOL_M = CAGE_FINGER_LENGTH_M - CAGE_RING_BELOW_TOOL_M
 CAGE_CLOSE_RANGE_RAD = (-0.35, 0.9)
+# The cage servo closes the fingers through a 3:1 reduction (its 240° cover the fingers' 72° range
+# three times over, so it can): the three fingers share 3 × 1.7 N·m, 24 N at each 7 cm fingertip.
+# Straight off the servo (1:1) they pressed 8 N each, and the twin showed the fruit slipping in
+# the cage at 0.25-0.35 N·m, short of the abscission's 0.4 N·m.
+CAGE_GEAR_RATIO = 3.0
 CAGE_ROLL_RANGE_RAD = (-math.radians(120.0), math.radians(120.0))
 # The cage sits on the last link with this fixed pitch [rad], so that at the ideal fruit pose,
 # where Problem (2) from the extended pose puts right_j2 + right_j3 = −24.9°, the ring is level
@@ -288,4 +304,4 @@ SPOT_HAND_PAYLOAD_KG = 2.5
 # camera sees the fruit about 0.38 m ahead (docs/dual_arm.md).
 IDEAL_FRUIT_IN_MOUNT_M = (0.30, 0.0, 0.0)
 # Where the pincher holds the peduncle: this far above the fruit's top [m].
-PEDUNCLE_GRASP_ABOVE_FRUIT_M = 0.022
+PEDUNCLE_GRASP_ABOVE_FRUIT_M = 0.030

@@ -98,11 +98,16 @@ def _small_arm_actuators() -> tuple[ServoActuator, ...]:
             s.max_speed * r,
         )
     )
-    for name, joint in (
-        ("right_cage", "right_finger0"),
-        ("right_roll", "right_roll"),
-    ):
-        out.append(ServoActuator(name, joint, s.kp, s.kv, s.stall_torque, s.max_speed))
+    # The cage servo behind its reduction n: n² the stiffness and damping, n the torque, 1/n the
+    # speed, at the fingers.
+    n = dac.CAGE_GEAR_RATIO
+    out.append(
+        ServoActuator(
+            "right_cage", "right_finger0", n**2 * s.kp, n**2 * s.kv, n * s.stall_torque,
+            s.max_speed / n,
+        )
+    )
+    out.append(ServoActuator("right_roll", "right_roll", s.kp, s.kv, s.stall_torque, s.max_speed))
     return tuple(out)
 
 
@@ -328,35 +333,52 @@ def _add_small_arm(mount: mujoco.MjsBody, design: dac.ArmDesign) -> mujoco.MjsBo
 def _add_v_jaw(
     body: mujoco.MjsBody,
     name: str,
-    bottom: np.ndarray,
     opening: float,
-    z_center: float,
     mass: float,
     pad: dict[str, object],
 ) -> None:
-    """Two plates forming a V whose groove runs along z, opening towards ``opening`` (±1 in y)."""
+    """A flat pad with a V-notch, the notch's bottom at the body origin, the groove along z, the
+    pad facing ``opening`` (±1 in y): two notch plates and two flats, their inner faces on the
+    pad's surface (plates are placed their half-thickness behind it)."""
     theta = dac.PINCHER_V_HALF_ANGLE_RAD
-    half = dac.PINCHER_V_ARM_M / 2
-    for side, sx in (("a", 1.0), ("b", -1.0)):
-        d = np.array([sx * math.sin(theta), opening * math.cos(theta), 0.0])  # along the arm
-        center = bottom + d * half + np.array([0.0, 0.0, z_center])
-        angle = math.atan2(d[1], d[0])
+    t = dac.PINCHER_V_PLATE_M
+    notch = dac.PINCHER_NOTCH_DEPTH_M / math.cos(theta)  # length of a notch face [m]
+    y_hat = np.array([0.0, opening, 0.0])
+    plates = []
+    for sx in (1.0, -1.0):
+        d = np.array([sx * math.sin(theta), opening * math.cos(theta), 0.0])  # along the face
+        inward = np.array([-d[1], d[0], 0.0]) * sx  # face normal towards the stem
+        if inward @ y_hat < 0:
+            inward = -inward
+        if notch > 0:
+            plates.append((d, notch, d * notch / 2 - inward * t))
+        end = d * notch
+        flat = dac.PINCHER_PAD_HALF_LENGTH_M - abs(end[0])
+        x_dir = np.array([sx, 0.0, 0.0])
+        plates.append((x_dir, flat, end + x_dir * flat / 2 - y_hat * t))
+    for k, (direction, length, center) in enumerate(plates):
+        angle = math.atan2(direction[1], direction[0])
         _geom(
             body,
-            name=f"{name}_{side}",
+            name=f"{name}_{k}",
             type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[half, dac.PINCHER_V_PLATE_M, dac.PINCHER_JAW_HALF_HEIGHT_M / 2],
+            size=[length / 2, t, dac.PINCHER_JAW_HALF_HEIGHT_M],
             pos=center.tolist(),
             quat=[math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)],
             rgba=list(_PAD_RGBA),
-            mass=mass / 2,
+            mass=mass / len(plates),
             **pad,
         )
 
 
 def _add_pincher(link: mujoco.MjsBody) -> None:
-    """Interdigitated V-groove jaws closing along the tool y axis on the peduncle: a fixed V
-    above the tool point, a servo-driven V below it (dual_arm_constants: why a V)."""
+    """Two V-groove jaws closing symmetrically on the peduncle along the tool y axis, one rack on
+    each side of the servo's pinion (dual_arm_constants: why a V, why symmetric).
+
+    ``left_jaw`` (joint ``left_pincher``, the servo's) starts on +y and closes towards −y;
+    ``left_jaw_b`` (joint ``left_pincher_b``) mirrors it, coupled by a joint equality (the rack
+    and pinion). Closing by q moves each groove q towards the tool point.
+    """
     tool = np.array(dac.LEFT_ARM.tool_offset)
     link.add_site(name="left_ee", pos=tool.tolist(), size=[0.006, 0, 0], rgba=[1, 0, 0, 1])
     pad = {
@@ -366,35 +388,27 @@ def _add_pincher(link: mujoco.MjsBody) -> None:
         "solimp": list(dac.GRIP_SOLIMP),
         "priority": dac.GRIP_PRIORITY,
     }
-    quarter = dac.PINCHER_JAW_HALF_HEIGHT_M / 2
-    # Plate geometry in the jaw's own frame; the plates' inner faces are offset by their
-    # half-thickness from the V's lines, so the lines are placed that much further out.
-    offset = dac.PINCHER_V_PLATE_M / math.sin(dac.PINCHER_V_HALF_ANGLE_RAD)
-    fixed_bottom = tool + np.array([0.0, dac.PINCHER_FIXED_GROOVE_Y_M - offset, 0.0])
-    # The fixed jaw's mass is part of link 4's (constants); its plates carry none of their own.
-    _add_v_jaw(link, "left_jaw_fixed", fixed_bottom, +1.0, +quarter, 1e-6, pad)
-    jaw = link.add_body(
-        name="left_jaw", pos=(tool + np.array([0.0, dac.PINCHER_OPEN_GROOVE_Y_M, 0.0])).tolist()
-    )
     r = dac.PINCHER_PINION_RADIUS_M
-    jaw.add_joint(
-        name="left_pincher",
-        type=mujoco.mjtJoint.mjJNT_SLIDE,
-        axis=[0, -1, 0],
-        range=[dac.PINCHER_OPEN_M, dac.PINCHER_CLOSED_M],
-        limited=mujoco.mjtLimited.mjLIMITED_TRUE,
-        armature=dac.SERVO.armature / r**2,
-        damping=dac.SERVO.back_emf_damping / r**2,
-    )
-    _add_v_jaw(
-        jaw,
-        "left_jaw_moving",
-        np.array([0.0, offset, 0.0]),
-        -1.0,
-        -quarter,
-        dac.LEFT_ARM.ee_mass,
-        pad,
-    )
+    for body_name, joint_name, side in (
+        ("left_jaw", "left_pincher", 1.0),
+        ("left_jaw_b", "left_pincher_b", -1.0),
+    ):
+        jaw = link.add_body(
+            name=body_name,
+            pos=(tool + np.array([0.0, side * dac.PINCHER_OPEN_GROOVE_Y_M, 0.0])).tolist(),
+        )
+        # The servo's rotor and back-EMF, seen through the pinion, on its own rack's joint.
+        servo = 1.0 if side > 0 else 0.0
+        jaw.add_joint(
+            name=joint_name,
+            type=mujoco.mjtJoint.mjJNT_SLIDE,
+            axis=[0, -side, 0],
+            range=[dac.PINCHER_OPEN_M, dac.PINCHER_CLOSED_M],
+            limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+            armature=servo * dac.SERVO.armature / r**2,
+            damping=servo * dac.SERVO.back_emf_damping / r**2,
+        )
+        _add_v_jaw(jaw, f"{body_name}_pad", -side, dac.LEFT_ARM.ee_mass / 2, pad)
 
 
 def _add_cage(link: mujoco.MjsBody) -> None:
@@ -455,8 +469,8 @@ def _add_cage(link: mujoco.MjsBody) -> None:
             tuple(-tangent),
             lo,
             hi,
-            armature=dac.SERVO.armature / 3,
-            damping=dac.SERVO.back_emf_damping / 3,
+            armature=dac.CAGE_GEAR_RATIO**2 * dac.SERVO.armature / 3,
+            damping=dac.CAGE_GEAR_RATIO**2 * dac.SERVO.back_emf_damping / 3,
         )
         _capsule(
             finger, f"right_finger{i}_geom", (0, 0, 0), (0, 0, L), 0.007, _PAD_RGBA, finger_mass
@@ -524,6 +538,16 @@ def add_robot(spec: mujoco.MjSpec, pos: tuple[float, float, float] | None = None
     right_last = _add_small_arm(mount, dac.RIGHT_ARM)
     _add_cage(right_last)
 
+    # The pincher's second rack follows the first: one pinion drives both.
+    spec.add_equality(
+        type=mujoco.mjtEq.mjEQ_JOINT,
+        name="left_pincher_rack",
+        name1="left_pincher_b",
+        name2="left_pincher",
+        data=[0, 1] + [0] * 10,
+        solref=list(dac.PINCHER_RACK_SOLREF),
+        solimp=list(dac.PINCHER_RACK_SOLIMP),
+    )
     # Couple fingers 1 and 2 to finger 0: one servo closes all three through a linkage.
     for i in (1, 2):
         spec.add_equality(
@@ -531,6 +555,8 @@ def add_robot(spec: mujoco.MjSpec, pos: tuple[float, float, float] | None = None
             name1=f"right_finger{i}",
             name2="right_finger0",
             data=[0, 1] + [0] * 10,
+            solref=list(dac.PINCHER_RACK_SOLREF),
+            solimp=list(dac.PINCHER_RACK_SOLIMP),
         )
 
     for act in ROBOT_ACTUATORS:

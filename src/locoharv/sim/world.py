@@ -71,6 +71,7 @@ def _configure(spec: mujoco.MjSpec, scene: SceneConfig, rng: np.random.Generator
     # Elliptic friction cones and a raised impratio keep frictional grasps from creeping.
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 100.0
+    spec.option.noslip_iterations = 4
     vis = spec.visual
     vis.global_.offwidth, vis.global_.offheight = OFFSCREEN_SIZE_PX
     vis.quality.offsamples = 0  # no multisampling: 20x cheaper frames on Mesa's llvmpipe
