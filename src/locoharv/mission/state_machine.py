@@ -189,6 +189,9 @@ class MissionConfig:
         release_between_fruits: open the cage over the robot before the next target (the
             fruit is dropped into the bin) [-].
         end_effector_time_s: duration of the reset's end-effector commands [s].
+        carry_speed_fraction: fraction of the Spot arm's velocity and acceleration limits its
+            return to rest uses while the cage holds a fruit (the twin showed the full-speed
+            return shaking a fruit out of the cage) [-].
         survey_spot_arm_q: Spot arm joints the survey looks from [rad] (the operator points
             the wrist camera at the canopy); None: where the approach left the arm.
     """
@@ -214,6 +217,7 @@ class MissionConfig:
     standoff_fruit_B_m: tuple[float, float] = (1.15, 0.0)
     release_between_fruits: bool = True
     end_effector_time_s: float = 0.8
+    carry_speed_fraction: float = 0.4
     survey_spot_arm_q: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -230,6 +234,10 @@ class MissionConfig:
         for name in ("workspace_tolerance_m", "match_radius_m", "rate_hz", "attempt_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.carry_speed_fraction <= 1:
+            raise ValueError(
+                f"carry_speed_fraction must be in (0, 1], got {self.carry_speed_fraction}"
+            )
 
 
 class _Checker(Protocol):
@@ -747,6 +755,9 @@ class Mission:
                 self._q_rest,
             ]
             vel, acc = arm_limits("spot_arm")
+            if self._holding:
+                f = self.config.carry_speed_fraction
+                vel, acc = f * vel, f * acc
             traj = time_parameterize(
                 np.stack(waypoints), vel, acc, joint_names=arm_joints("spot_arm")
             )

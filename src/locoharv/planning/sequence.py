@@ -73,6 +73,9 @@ class Step:
             (``None`` for the roll steps: ``ready_roll`` turns the cage to −½ the detach angle,
             ``rotate`` to +½, so the twist is the whole configured angle).
         allow: which grasp contacts the collision checker allows during this step.
+        concurrent: an end-effector command that is sent without waiting for it: the servo
+            moves while the next steps run (opening the end effectors during the unfold,
+            turning the cage to its start angle while it travels under the fruit).
     """
 
     name: str
@@ -81,17 +84,18 @@ class Step:
     end_effector: Literal["pincher", "cage", "roll"] | None = None
     value: float | None = None
     allow: tuple[Literal["pincher_peduncle", "cage_fruit"], ...] = ()
+    concurrent: bool = False
 
 
 HARVEST_SEQUENCE: tuple[Step, ...] = (
+    Step("open_pincher", end_effector="pincher", value=0.0, concurrent=True),
+    Step("open_cage", end_effector="cage", value=0.0, concurrent=True),
     Step("unfold_left", arm="left_arm", target="extended"),
     Step("unfold_right", arm="right_arm", target="extended"),
-    Step("open_pincher", end_effector="pincher", value=0.0),
-    Step("open_cage", end_effector="cage", value=0.0),
     Step("left_pregrasp", arm="left_arm", target="pregrasp"),
     Step("left_to_peduncle", arm="left_arm", target="grasp", allow=("pincher_peduncle",)),
     Step("pinch", end_effector="pincher", value=1.0, allow=("pincher_peduncle",)),
-    Step("ready_roll", end_effector="roll", value=None),
+    Step("ready_roll", end_effector="roll", value=None, concurrent=True),
     Step("right_pre_encircle", arm="right_arm", target="pre_encircle", allow=("pincher_peduncle",)),
     Step(
         "right_encircle", arm="right_arm", target="cage", allow=("pincher_peduncle", "cage_fruit")
@@ -345,16 +349,12 @@ def plan_harvest(
             if value is None:  # the roll steps: from −half to +half the detach angle
                 half = 0.5 * config.detach_roll_rad
                 value = -half if step.name == "ready_roll" else half
+            # A concurrent command is sent and not waited for (its servo moves meanwhile).
+            duration = 0.0 if step.concurrent else config.end_effector_time_s
             planned.append(
-                PlannedStep(
-                    step,
-                    t,
-                    config.end_effector_time_s,
-                    end_effector_value=value,
-                    method="end_effector",
-                )
+                PlannedStep(step, t, duration, end_effector_value=value, method="end_effector")
             )
-            t += config.end_effector_time_s
+            t += duration
             continue
         if step.arm is None:
             raise SequenceStepError(step.name, "a step needs an arm or an end-effector")

@@ -198,7 +198,7 @@ RIGHT_ARM = ArmDesign(
     tool_offset=(0.155, 0.0, 0.0),
     # Folded 14° outwards from straight back, so that a harvested fruit in the cage clears the
     # Spot forearm beside it.
-    folded=(-(math.pi - 0.25), 0.0, 0.0),
+    folded=(-(math.pi - 0.25), 0.0, -math.radians(24.9)),
     extended=(-EXTENDED_SPLAY_RAD, 0.0, 0.0),
     ee_mass=0.16,
 )

@@ -98,13 +98,17 @@ def _small_arm_actuators() -> tuple[ServoActuator, ...]:
             s.max_speed * r,
         )
     )
-    # The cage servo behind its reduction n: n² the stiffness and damping, n the torque, 1/n the
+    # The cage servo behind its reduction g: g² the stiffness and damping, g the torque, 1/g the
     # speed, at the fingers.
-    n = dac.CAGE_GEAR_RATIO
+    g = dac.CAGE_GEAR_RATIO
     out.append(
         ServoActuator(
-            "right_cage", "right_finger0", n**2 * s.kp, n**2 * s.kv, n * s.stall_torque,
-            s.max_speed / n,
+            "right_cage",
+            "right_finger0",
+            g**2 * s.kp,
+            g**2 * s.kv,
+            g * s.stall_torque,
+            s.max_speed / g,
         )
     )
     out.append(ServoActuator("right_roll", "right_roll", s.kp, s.kv, s.stall_torque, s.max_speed))

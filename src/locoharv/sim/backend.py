@@ -28,6 +28,10 @@ logger = logging.getLogger(__name__)
 # After the last command, wait at most this long for the joints to arrive [s].
 SETTLE_TIMEOUT_S = 0.6
 SETTLE_TOLERANCE_RAD = 0.01
+# ... or to come to rest: every joint slower than this [rad/s]. A proportional servo under load
+# stops short of its setpoint (the sag ``follow_with_correction`` removes), so waiting for the
+# tolerance alone would always wait the whole timeout.
+SETTLED_SPEED_RAD_S = 0.05
 
 
 class SimRobot:
@@ -91,6 +95,10 @@ class SimRobot:
         waited = 0.0
         while waited < SETTLE_TIMEOUT_S:
             if float(np.abs(self.sim.joint_positions(arm) - goal).max()) < SETTLE_TOLERANCE_RAD:
+                break
+            if waited > 0 and float(np.abs(self.sim.joint_velocities(arm)).max()) < (
+                SETTLED_SPEED_RAD_S
+            ):
                 break
             self.sim.step(0.02)
             waited += 0.02
