@@ -20,7 +20,7 @@ servos:
   - {id: 3, joint: left_j2, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-1.6, 1.6]}
   - {id: 4, joint: left_j3, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-2.0, 2.0]}
   - {id: 5, joint: left_j4, offset: 500, direction: 1, ticks_per_rad: 238.73, limits: [-2.0, 2.0]}
-  - {id: 6, joint: pincher, offset: 100, direction: 1, ticks_per_rad: 238.73, limits: [0.0, 3.7]}
+  - {id: 6, joint: pincher, offset: 100, direction: 1, ticks_per_rad: 238.73, limits: [0.0, 2.9]}
   # Right arm: 3 revolute joints + the rotary cage (finger closing and roll ring).
   - {id: 7, joint: right_j1, offset: 834, direction: 1, ticks_per_rad: 238.73, limits: [-3.4, 0.6]}
   - {id: 8, joint: right_j1, offset: 166, direction: -1, ticks_per_rad: 238.73, limits: [-3.4, 0.6]}

@@ -175,6 +175,8 @@ class FakePlanner:
         X_WB: ArrayLike,
         q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
+        fruit_bodies: FruitBodies | None = None,
+        fruit_length_m: float | None = None,
     ) -> ViewPlan:
         self.views += 1
         fault = self.view_faults.pop(0) if self.view_faults else None

@@ -240,7 +240,7 @@ def test_pincher_on_the_peduncle_needs_the_grasp_acm(lab: World) -> None:
     q = {"left_arm": dac.LEFT_ARM.extended}
     checker.is_valid(q)
     d, m = checker.data, checker.model
-    jaw = d.geom_xpos[m.geom("left_jaw_pad_0").id].copy()  # a pad of the servo-side jaw
+    jaw = d.geom_xpos[m.geom("left_jaw_pad").id].copy()  # a pad of the servo-side jaw
     grasp = d.site_xpos[m.site(fruit.grasp_site).id].copy()
     checker.set_state(checker.qpos, mocap_pos=d.mocap_pos + (grasp - jaw))
     assert not checker.is_valid(q)
@@ -278,7 +278,7 @@ def test_an_occupied_voxel_box_blocks_a_configuration(robot_model: mujoco.MjMode
     extended = {"left_arm": dac.LEFT_ARM.extended, "right_arm": dac.RIGHT_ARM.extended}
     plain = ready_checker(robot_model)
     plain.is_valid(extended)
-    pad = plain.data.geom_xpos[robot_model.geom("left_jaw_pad_0").id].copy()  # a pincher pad
+    pad = plain.data.geom_xpos[robot_model.geom("left_jaw_pad").id].copy()  # a pincher pad
     occupancy = BoxOccupancy(pad - 0.01, pad + 0.01, resolution_m=0.02)
     assert isinstance(occupancy, OccupancyQuery)
     checker = ready_checker(robot_model, occupancy=occupancy)

@@ -97,6 +97,8 @@ def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
             handle = world.fruits[0]
             if name == "pincher_peduncle":
                 acm = acm.allow_all(PINCHER_BODIES, handle.peduncle_bodies)
+            elif name == "pincher_fruit":
+                acm = acm.allow_all(PINCHER_BODIES, (handle.body,))
             else:
                 acm = acm.allow_all(CAGE_BODIES, (handle.body, *handle.peduncle_bodies))
         base = checker.acm

@@ -1,10 +1,9 @@
 """The whole harvest sequence in the lab twin, physics included (scripts/dry_run_harvest.py).
 
 The fruit must come off by twist (the abscission's torsion, not its pull, reaching its threshold)
-and end up held in the cage after the arms fold. Lab seeds 2 and 3 do this today; over lab seeds
-0-9 only 2 of 10 do (docs/planning.md, "The sequence, and what the twin taught us", lists the
-measured failure modes). This test guards the mechanism on the seeds that work; it is not the
-success rate.
+and end up held in the cage after the arms fold. Over lab seeds 0-29 of the dry run 29 of 30 do
+(docs/planning.md, "What running it in the twin taught us"); this test runs the first five, each
+of which must. The mission's success rate is `locoharv harvest`'s (README).
 """
 
 from __future__ import annotations
@@ -34,7 +33,7 @@ def _dry_run() -> ModuleType:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [2, 3])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
 def test_lab_harvest_detaches_by_twist_and_holds(seed: int) -> None:
     from locoharv.sim.fruit import FruitState
 

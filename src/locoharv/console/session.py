@@ -366,8 +366,12 @@ class _RecordingPlanner:
         X_WB: ArrayLike,
         q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
+        fruit_bodies: FruitBodies | None = None,
+        fruit_length_m: float | None = None,
     ) -> ViewPlan:
-        plan = self.inner.plan_view(fruit_B, X_WB, q_spot, fruit_axis_B)
+        plan = self.inner.plan_view(
+            fruit_B, X_WB, q_spot, fruit_axis_B, fruit_bodies, fruit_length_m
+        )
         chain = arm_chain("spot_arm")
         X = np.asarray(X_WB, dtype=float)
         points = [(X @ chain.fk(q))[:3, 3] for q in np.asarray(plan.trajectory.positions)]

@@ -259,8 +259,10 @@ class HarvestPlanner(Protocol):
         X_WB: ArrayLike,
         q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
+        fruit_bodies: FruitBodies | None = None,
+        fruit_length_m: float | None = None,
     ) -> ViewPlan:
-        """Problem (1) and the Spot arm's path to the view."""
+        """Problem (1) and the Spot arm's path to a view the pincher can harvest from."""
         ...
 
     def plan_harvest(
@@ -567,7 +569,14 @@ class Mission:
         axis_B = R.T @ self._target.axis_W
         self._sync()
         try:
-            view = self.planner.plan_view(fruit_B, X_WB, robot.joint_positions("spot_arm"), axis_B)
+            view = self.planner.plan_view(
+                fruit_B,
+                X_WB,
+                robot.joint_positions("spot_arm"),
+                axis_B,
+                self._bodies(self._target),
+                self._target.length_m,
+            )
         except NbvInfeasibleError as exc:
             target = np.array([*self.config.standoff_fruit_B_m, fruit_B[2]])
             offset = fruit_B - target

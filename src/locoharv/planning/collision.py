@@ -79,7 +79,7 @@ FloatArray = NDArray[np.float64]
 
 # Body names of LocoHarv-3 (robot/model.py).
 ROBOT_ROOT_BODY = "body"
-# The pincher: the fixed jaw lives on the last left link, the moving jaw is its own body.
+# The pincher: its two jaws are their own bodies on the last left link.
 PINCHER_BODIES: tuple[str, ...] = ("left_arm_link4", "left_jaw", "left_jaw_b")
 # The rotary end-effector: the ring and its three fingers (not the bracket on right_arm_link3,
 # which should never touch the fruit).

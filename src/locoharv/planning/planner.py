@@ -14,14 +14,16 @@ current state (``set_state``) and the fruit from motion capture or perception.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from locoharv.errors import NbvInfeasibleError
 from locoharv.planning.collision import (
     CAGE_BODIES,
     PINCHER_BODIES,
@@ -29,6 +31,7 @@ from locoharv.planning.collision import (
     CollisionChecker,
     OccupancyQuery,
 )
+from locoharv.planning.dual_arm_ik import build_ik, solve_ik
 from locoharv.planning.nbv import NbvConfig, NbvSolution, build_nbv, solve_nbv
 from locoharv.planning.paths import PathConfig, arm_limits, plan_trajectory
 from locoharv.planning.sequence import (
@@ -37,12 +40,16 @@ from locoharv.planning.sequence import (
     HarvestPlan,
     SequenceConfig,
     Step,
+    harvest_targets,
     plan_harvest,
 )
 from locoharv.planning.trajectory import JointTrajectory
+from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
 
 __all__ = ["FruitBodies", "PlannerConfig", "TriManualPlanner", "ViewPlan"]
+
+logger = logging.getLogger(__name__)
 
 IsValid = Callable[[NDArray[np.float64]], bool]
 
@@ -117,8 +124,17 @@ class TriManualPlanner:
         X_WB: ArrayLike,
         q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
+        fruit_bodies: FruitBodies | None = None,
+        fruit_length_m: float | None = None,
     ) -> ViewPlan:
         """Problem (1) and the Spot arm's path to it.
+
+        With ``fruit_bodies`` and ``fruit_length_m``, a view is only taken if the pincher can
+        also reach its pre-grasp and grasp from it, collision-free (at one of the grasp heights
+        :func:`~locoharv.planning.sequence.plan_harvest` tries): among the NBV's yaw and standoff
+        candidates, the first in score order that leaves the stem reachable, e.g. with a branch
+        that slopes past the stem on one side. If no candidate does, the plain NBV is returned
+        (the harvest plan then reports why).
 
         Raises:
             NbvInfeasibleError: no feasible view close enough to the goal.
@@ -126,14 +142,72 @@ class TriManualPlanner:
         """
         t0 = time.perf_counter()
         self.checker.set_acm(self._base_acm)
-        is_valid = self.checker.arm_validity("spot_arm")
+        spot_ok = self.checker.arm_validity("spot_arm")
         problem = build_nbv(fruit_B, X_WB, q_spot, self.config.nbv, fruit_axis_B)
         occ = self.checker.occupancy
-        solution = solve_nbv(
-            problem, is_valid=is_valid, occupied=None if occ is None else occ.occupied
-        )
-        traj = self._path("spot_arm", np.asarray(q_spot, dtype=float), solution.q, is_valid)
+        occupied = None if occ is None else occ.occupied
+        solution = None
+        if fruit_bodies is not None and fruit_length_m is not None:
+            fruit = (np.asarray(fruit_B, dtype=float), fruit_axis_B, float(fruit_length_m))
+
+            def harvestable(q: np.ndarray) -> bool:
+                return spot_ok(q) and self._pinch_feasible(q, *fruit, fruit_bodies)
+
+            try:
+                solution = solve_nbv(problem, is_valid=harvestable, occupied=occupied)
+            except NbvInfeasibleError:
+                logger.info("no view leaves the stem reachable; taking the plain NBV")
+        if solution is None:
+            solution = solve_nbv(problem, is_valid=spot_ok, occupied=occupied)
+        traj = self._path("spot_arm", np.asarray(q_spot, dtype=float), solution.q, spot_ok)
         return ViewPlan(solution, traj, time.perf_counter() - t0)
+
+    def _pinch_feasible(
+        self,
+        q_spot: np.ndarray,
+        fruit_B: NDArray[np.float64],
+        axis_B: ArrayLike | None,
+        length_m: float,
+        bodies: FruitBodies,
+    ) -> bool:
+        """Whether, with the Spot arm at ``q_spot``, the left arm reaches its pre-grasp and
+        grasp collision-free (the right arm extended), at some grasp height."""
+        c = self.checker
+        saved = {arm: c.arm_q(arm) for arm in ("spot_arm", "left_arm", "right_arm")}
+        X_BM = arm_chain("spot_arm").fk(q_spot)
+        R, p = X_BM[:3, :3], X_BM[:3, 3]
+        a_B = np.array([0.0, 0.0, 1.0]) if axis_B is None else np.asarray(axis_B, dtype=float)
+        fruit = FruitTarget(R.T @ (fruit_B - p), R.T @ a_B, length_m)
+        cfg = self.config.sequence
+        pinch_acm = self._base_acm.allow_all(PINCHER_BODIES, bodies.peduncle)
+        chain = arm_chain("left_arm")
+        try:
+            c.set_arm("spot_arm", q_spot)
+            c.set_arm("right_arm", dac.RIGHT_ARM.extended)
+            height = cfg.grasp_above_fruit_m
+            while height >= cfg.grasp_above_fruit_min_m - 1e-9:
+                targets = harvest_targets(fruit, replace(cfg, grasp_above_fruit_m=height))
+                left = targets["left_arm"]
+                q_ref = np.array(dac.LEFT_ARM.extended)
+                ok = True
+                for name, acm in (("pregrasp", self._base_acm), ("grasp", pinch_acm)):
+                    c.set_acm(acm)
+                    problem = build_ik(
+                        chain, left[name].position_M, q_ref, target_pitch=left[name].pitch
+                    )
+                    sol = solve_ik(problem, is_valid=c.arm_validity("left_arm"))
+                    if not sol.success:
+                        ok = False
+                        break
+                    q_ref = sol.q
+                if ok:
+                    return True
+                height -= cfg.grasp_step_m
+            return False
+        finally:
+            c.set_acm(self._base_acm)
+            for arm, q in saved.items():
+                c.set_arm(arm, q)
 
     # ------------------------------------------------------------- harvest
     def plan_harvest(
@@ -151,6 +225,9 @@ class TriManualPlanner:
         """
         grasp_acm = {
             "pincher_peduncle": self._base_acm.allow_all(PINCHER_BODIES, fruit_bodies.peduncle),
+            "pincher_fruit": self._base_acm.allow_all(
+                PINCHER_BODIES, tuple(b for b in (fruit_bodies.fruit,) if b)
+            ),
             # A fruit without a body in the model (hardware: FruitBodies("", ())) adds none.
             "cage_fruit": self._base_acm.allow_all(
                 CAGE_BODIES, tuple(b for b in (fruit_bodies.fruit, *fruit_bodies.peduncle) if b)

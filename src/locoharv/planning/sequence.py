@@ -29,7 +29,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -53,6 +53,7 @@ __all__ = [
     "fruit_below_pinch",
     "harvest_targets",
     "plan_harvest",
+    "plan_harvest_at",
 ]
 
 logger = logging.getLogger(__name__)
@@ -83,7 +84,7 @@ class Step:
     target: str | None = None
     end_effector: Literal["pincher", "cage", "roll"] | None = None
     value: float | None = None
-    allow: tuple[Literal["pincher_peduncle", "cage_fruit"], ...] = ()
+    allow: tuple[Literal["pincher_peduncle", "pincher_fruit", "cage_fruit"], ...] = ()
     concurrent: bool = False
 
 
@@ -96,26 +97,54 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step("left_to_peduncle", arm="left_arm", target="grasp", allow=("pincher_peduncle",)),
     Step("pinch", end_effector="pincher", value=1.0, allow=("pincher_peduncle",)),
     Step("ready_roll", end_effector="roll", value=None, concurrent=True),
-    Step("right_pre_encircle", arm="right_arm", target="pre_encircle", allow=("pincher_peduncle",)),
+    # While the pincher holds the stem, its pads may touch the fruit's neck below (a short
+    # pedicel): allowed until the pincher has backed off.
     Step(
-        "right_encircle", arm="right_arm", target="cage", allow=("pincher_peduncle", "cage_fruit")
+        "right_pre_encircle",
+        arm="right_arm",
+        target="pre_encircle",
+        allow=("pincher_peduncle", "pincher_fruit"),
     ),
-    Step("close_cage", end_effector="cage", value=1.0, allow=("pincher_peduncle", "cage_fruit")),
-    Step("rotate", end_effector="roll", value=None, allow=("pincher_peduncle", "cage_fruit")),
+    Step(
+        "right_encircle",
+        arm="right_arm",
+        target="cage",
+        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+    ),
+    Step(
+        "close_cage",
+        end_effector="cage",
+        value=1.0,
+        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+    ),
+    Step(
+        "rotate",
+        end_effector="roll",
+        value=None,
+        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+    ),
     Step(
         "release_peduncle",
         end_effector="pincher",
         value=0.0,
-        allow=("pincher_peduncle", "cage_fruit"),
+        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
     ),
     Step(
-        "left_retract", arm="left_arm", target="pregrasp", allow=("pincher_peduncle", "cage_fruit")
+        "left_retract",
+        arm="left_arm",
+        target="pregrasp",
+        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
     ),
     Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",)),
     Step("fold_left", arm="left_arm", target="folded", allow=("cage_fruit",)),
     Step("fold_right", arm="right_arm", target="folded", allow=("cage_fruit",)),
 )
 
+
+# The left arm's steps whose targets move with the grasp height.
+_LEFT_GRASP_STEPS = frozenset(
+    s.name for s in HARVEST_SEQUENCE if s.arm == "left_arm" and s.target in ("grasp", "pregrasp")
+)
 
 # The sequence in two phases. Once the pincher holds the peduncle, the fruit hangs from the pinch
 # point; the right arm's targets are then derived from where the pincher really is (measured),
@@ -131,11 +160,16 @@ class SequenceConfig:
     """Geometry and timing of the sequence.
 
     Attributes:
-        grasp_above_fruit_m: pincher target above the fruit's top, on its axis [m].
+        grasp_above_fruit_m: pincher target above the fruit's top, on its axis [m]: the
+            preferred height (the pads' lower edges 22 mm above the fruit's shoulder, clear of
+            its neck as Spot sways).
+        grasp_above_fruit_min_m: the lowest grasp tried when the pincher collides higher up
+            (the pads then clear the fruit's top by 10 mm) [m].
+        grasp_step_m: how much lower each further try grasps [m].
         pregrasp_backoff_m: pre-grasp distance behind the grasp, along the pincher's approach
             [m]: the jaws' tips (19 mm ahead of the grooves) clear of the stem.
         pre_encircle_below_m: cage tool point below the fruit's bottom before encircling [m]:
-            the open fingers reach 4 cm above it, so their tips start 1.5 cm below the fruit.
+            the fingers reach 4 cm above it, so their tips start 5 mm below the fruit.
         cage_grip_above_centre_fraction: where the cage's fingertips close, above the fruit's
             centre, as a fraction of its length. The pear-shaped avocado is widest 0.13 L below
             its centre; fingertips closing on or below that section squeeze the fruit up and out
@@ -152,8 +186,10 @@ class SequenceConfig:
     """
 
     grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
+    grasp_above_fruit_min_m: float = 0.018
+    grasp_step_m: float = 0.004
     pregrasp_backoff_m: float = 0.06
-    pre_encircle_below_m: float = 0.055
+    pre_encircle_below_m: float = 0.045
     cage_grip_above_centre_fraction: float = 0.05
     retract_m: float = 0.08
     detach_roll_rad: float = math.radians(200.0)
@@ -320,7 +356,44 @@ def plan_harvest(
     config: SequenceConfig | None = None,
     sequence: tuple[Step, ...] = HARVEST_SEQUENCE,
 ) -> HarvestPlan:
-    """Plan every step of ``sequence`` for ``fruit``.
+    """Plan every step of ``sequence`` for ``fruit``, grasping the peduncle as high as it can.
+
+    The pincher's grasp height starts at ``config.grasp_above_fruit_m``; when the pincher
+    collides there (a short peduncle under a thick branch), the plan is repeated with the grasp
+    ``config.grasp_step_m`` lower, down to ``config.grasp_above_fruit_min_m``. Any other failure
+    is raised at once. Arguments and errors: :func:`plan_harvest_at`.
+    """
+    config = config or SequenceConfig()
+    first: SequenceStepError | None = None
+    height = config.grasp_above_fruit_m
+    while True:
+        try:
+            return plan_harvest_at(
+                fruit,
+                q_start,
+                validity,
+                plan_path,
+                replace(config, grasp_above_fruit_m=height),
+                sequence,
+            )
+        except SequenceStepError as exc:
+            first = first or exc
+            left_grasp = exc.step in _LEFT_GRASP_STEPS and "rejected by is_valid" in exc.reason
+            height -= config.grasp_step_m
+            if not left_grasp or height < config.grasp_above_fruit_min_m - 1e-9:
+                raise first from None
+            logger.info("%s; trying the grasp %.0f mm above the fruit", exc, height * 1e3)
+
+
+def plan_harvest_at(
+    fruit: FruitTarget,
+    q_start: Mapping[str, ArrayLike],
+    validity: ValidityFactory,
+    plan_path: PathFunction,
+    config: SequenceConfig | None = None,
+    sequence: tuple[Step, ...] = HARVEST_SEQUENCE,
+) -> HarvestPlan:
+    """Plan every step of ``sequence`` for ``fruit`` with the configured grasp height.
 
     Args:
         fruit: the fruit in the mount frame M.
@@ -361,6 +434,11 @@ def plan_harvest(
         arm = step.arm
         is_valid = validity(arm, step.allow, dict(q))
         goal = _joint_goal(step, arm, q[arm], targets, is_valid)
+        if step.target == "extended" and not is_valid(goal.copy()):
+            # The extended pose is only a way point out of the fold: where a leaf or the next
+            # fruit occupies it, the arm goes to its next target straight from where it is.
+            logger.info("%s: the extended pose is occupied here; skipped", step.name)
+            continue
         try:
             traj = plan_path(arm, q[arm], goal, is_valid, dict(q))
         except LocoHarvError as exc:

@@ -99,7 +99,7 @@ class JointDesign:
         upper: upper limit [rad].
         servos: number of LX-16A servos driving the joint in tandem.
         link_mass: mass of the link this joint moves, servo of the next joint and any bracket or
-            fixed jaw on it included [kg].
+            jaw mount on it included [kg].
         link_length: length of the link along its x axis, used for its collision capsule [m].
         link_radius: collision capsule radius [m].
     """
@@ -210,30 +210,26 @@ MOUNT_BOX_CENTER_M = (-0.045, 0.0, -0.01)
 MOUNT_BOX_HALF_M = (0.045, 0.05, 0.055)
 
 # Left pincher: a parallel gripper whose two jaws close symmetrically on the peduncle along the
-# tool frame's y axis, both racks driven by one LX-16A through a 10 mm pinion (one rack on each
-# side of it, the usual single-servo parallel gripper): the servo's 1.7 N·m makes 170 N of rack
-# force, 85 N of pinch on each side, at 0.06 m/s per jaw. Symmetric jaws centre the stem on the
-# tool point whatever side it starts on, so the capture range is the open gap either way.
-# The pads are flat, each with a shallow V-notch in its middle (groove along z, the stem's
-# direction; faces 60° off the closing axis, so the notch neither jams the stem nor has edges that
-# could meet the other jaw's). A round stem of radius r pinched between the flats holds a twist of
-# 2 μ F r (0.54 N·m at 85 N and 3.5 mm, over the abscission's 0.4 N·m); seated in both notches, on
-# four faces, 2 μ F r / cos 30° = 0.62 N·m. The stem enters between the open jaws' tips as the
-# pincher moves forward along its tool x (the first design, interdigitated 60° V's, had to take
-# the stem sideways through a plate: the dry runs showed it knocked the stem away and missed it;
-# docs/planning.md).
+# tool frame's y axis, both racks driven by one LX-16A through an 8 mm pinion (one rack on each
+# side of it, the usual single-servo parallel gripper): the servo's 1.7 N·m makes 212 N of rack
+# force, 106 N of pinch on each side, at 0.05 m/s per jaw; the 22 mm closing travel is 2.75 rad
+# of the servo's 4.2. Symmetric jaws centre the stem on the tool point whatever side it starts
+# on, so the capture range is the open gap either way. The pads are flat TPU: a round stem of
+# radius r pinched between them holds a twist of 2 μ F r = 0.67 N·m at 3.5 mm, 1.7× the
+# abscission's 0.4 N·m. The stem enters between the open jaws' tips as the pincher moves
+# forward along its tool x. What the twin ruled out (scripts/dry_run_harvest.py, docs/planning.md):
+# interdigitated 60° V-jaws, which must take the stem sideways through a plate, knocked it away;
+# a 10 mm pinion (85 N) slipped at 0.3-0.38 N·m; a V-notch in the pads pushed a stem caught on
+# its edge sideways and spent the friction there.
 PINCHER_PINION_RADIUS_M = 0.008
-PINCHER_V_HALF_ANGLE_RAD = math.radians(60.0)  # each notch face's angle from the closing axis
-PINCHER_NOTCH_DEPTH_M = 0.0  # notch depth behind the flat [m]
-PINCHER_PAD_HALF_LENGTH_M = 0.019  # the pad reaches this far either side of the notch [m]
-PINCHER_V_PLATE_M = 0.003  # plate half-thickness [m]
-# Each jaw's notch bottom is this far from the tool point when open [m]: the flats then leave a
-# 56 mm gap (the stem may arrive ±20 mm off the tool point). Closing travel per jaw 28 mm, until
-# the flats meet (stems down to 1.7 mm radius are held in the notches).
-PINCHER_OPEN_GROOVE_Y_M = 0.030
+PINCHER_PAD_HALF_LENGTH_M = 0.019  # the pad reaches this far either side of the tool point [m]
+PINCHER_PAD_HALF_THICKNESS_M = 0.003
+# Each pad's face is this far from the tool point when open [m]: a 48 mm gap (the stem may
+# arrive ±20 mm off the tool point; Spot's sway moves the hand ±7 mm). Wider jaws hit the next
+# fruit of a cluster in the orchard. Closing travel per jaw 22 mm, until the pads meet.
+PINCHER_OPEN_FACE_Y_M = 0.024
 PINCHER_OPEN_M = 0.0
-PINCHER_CLOSED_M = 0.028
-PINCHER_JAW_LENGTH_M = 0.045
+PINCHER_CLOSED_M = 0.022
 # The rack-and-pinion coupling of the two jaws, and the linkage that closes the cage's three
 # fingers from one servo (MuJoCo solref, solimp of the joint equalities): the fastest time
 # constant the 2 ms step resolves and an impedance near 1, so that the coupled parts differ by

@@ -334,54 +334,30 @@ def _add_small_arm(mount: mujoco.MjsBody, design: dac.ArmDesign) -> mujoco.MjsBo
     return body
 
 
-def _add_v_jaw(
-    body: mujoco.MjsBody,
-    name: str,
-    opening: float,
-    mass: float,
-    pad: dict[str, object],
+def _add_pad(
+    body: mujoco.MjsBody, name: str, facing: float, mass: float, pad: dict[str, object]
 ) -> None:
-    """A flat pad with a V-notch, the notch's bottom at the body origin, the groove along z, the
-    pad facing ``opening`` (±1 in y): two notch plates and two flats, their inner faces on the
-    pad's surface (plates are placed their half-thickness behind it)."""
-    theta = dac.PINCHER_V_HALF_ANGLE_RAD
-    t = dac.PINCHER_V_PLATE_M
-    notch = dac.PINCHER_NOTCH_DEPTH_M / math.cos(theta)  # length of a notch face [m]
-    y_hat = np.array([0.0, opening, 0.0])
-    plates = []
-    for sx in (1.0, -1.0):
-        d = np.array([sx * math.sin(theta), opening * math.cos(theta), 0.0])  # along the face
-        inward = np.array([-d[1], d[0], 0.0]) * sx  # face normal towards the stem
-        if inward @ y_hat < 0:
-            inward = -inward
-        if notch > 0:
-            plates.append((d, notch, d * notch / 2 - inward * t))
-        end = d * notch
-        flat = dac.PINCHER_PAD_HALF_LENGTH_M - abs(end[0])
-        x_dir = np.array([sx, 0.0, 0.0])
-        plates.append((x_dir, flat, end + x_dir * flat / 2 - y_hat * t))
-    for k, (direction, length, center) in enumerate(plates):
-        angle = math.atan2(direction[1], direction[0])
-        _geom(
-            body,
-            name=f"{name}_{k}",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[length / 2, t, dac.PINCHER_JAW_HALF_HEIGHT_M],
-            pos=center.tolist(),
-            quat=[math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)],
-            rgba=list(_PAD_RGBA),
-            mass=mass / len(plates),
-            **pad,
-        )
+    """A flat pad whose face passes through the body origin, facing ``facing`` (±1 in y)."""
+    t = dac.PINCHER_PAD_HALF_THICKNESS_M
+    _geom(
+        body,
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[dac.PINCHER_PAD_HALF_LENGTH_M, t, dac.PINCHER_JAW_HALF_HEIGHT_M],
+        pos=[0.0, -facing * t, 0.0],
+        rgba=list(_PAD_RGBA),
+        mass=mass,
+        **pad,
+    )
 
 
 def _add_pincher(link: mujoco.MjsBody) -> None:
-    """Two V-groove jaws closing symmetrically on the peduncle along the tool y axis, one rack on
-    each side of the servo's pinion (dual_arm_constants: why a V, why symmetric).
+    """Two flat-padded jaws closing symmetrically on the peduncle along the tool y axis, one rack
+    on each side of the servo's pinion (dual_arm_constants: why so).
 
     ``left_jaw`` (joint ``left_pincher``, the servo's) starts on +y and closes towards −y;
     ``left_jaw_b`` (joint ``left_pincher_b``) mirrors it, coupled by a joint equality (the rack
-    and pinion). Closing by q moves each groove q towards the tool point.
+    and pinion). Closing by q moves each pad q towards the tool point.
     """
     tool = np.array(dac.LEFT_ARM.tool_offset)
     link.add_site(name="left_ee", pos=tool.tolist(), size=[0.006, 0, 0], rgba=[1, 0, 0, 1])
@@ -399,7 +375,7 @@ def _add_pincher(link: mujoco.MjsBody) -> None:
     ):
         jaw = link.add_body(
             name=body_name,
-            pos=(tool + np.array([0.0, side * dac.PINCHER_OPEN_GROOVE_Y_M, 0.0])).tolist(),
+            pos=(tool + np.array([0.0, side * dac.PINCHER_OPEN_FACE_Y_M, 0.0])).tolist(),
         )
         # The servo's rotor and back-EMF, seen through the pinion, on its own rack's joint.
         servo = 1.0 if side > 0 else 0.0
@@ -412,7 +388,7 @@ def _add_pincher(link: mujoco.MjsBody) -> None:
             armature=servo * dac.SERVO.armature / r**2,
             damping=servo * dac.SERVO.back_emf_damping / r**2,
         )
-        _add_v_jaw(jaw, f"{body_name}_pad", -side, dac.LEFT_ARM.ee_mass / 2, pad)
+        _add_pad(jaw, f"{body_name}_pad", -side, dac.LEFT_ARM.ee_mass / 2, pad)
 
 
 def _add_cage(link: mujoco.MjsBody) -> None:
