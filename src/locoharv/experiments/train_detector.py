@@ -18,11 +18,11 @@ The shipped model (``perception/models/fruit_yolov8n_seg.onnx``) was made by::
 and, as a second stage, continued from that run's checkpoint on more data (a third seed)::
 
     generate_dataset(images=700, seed=2, out="data/train700s2")
-    train_detector(["data/train500/dataset.yaml", "data/train700s2/dataset.yaml"], epochs=E,
+    train_detector(["data/train500/dataset.yaml", "data/train700s2/dataset.yaml"], epochs=10,
                    out="runs/detector_stage2", heldout_yaml="data/heldout200/dataset.yaml",
                    init_weights="runs/detector/train/weights/last.pt")
 
-(the stage-2 epochs and all other arguments are recorded in the shipped ``train_config.yaml``).
+(every argument of both stages is recorded in the shipped ``train_config.yaml``).
 
 It runs fully offline: no pretrained weights (the network is built from ``yolov8n-seg.yaml``),
 ``YOLO_OFFLINE=1``, and ``YOLO_CONFIG_DIR`` pointing at a folder that holds the ``Arial.ttf``
