@@ -64,6 +64,7 @@ def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
     )
     for arm, design in (("left_arm", dac.LEFT_ARM), ("right_arm", dac.RIGHT_ARM)):
         checker.set_arm(arm, design.folded)
+    open_cage = {f"right_finger{i}": dac.CAGE_CLOSE_RANGE_RAD[0] for i in range(3)}
     # The Spot arm's path, re-checked finely with the small arms folded.
     traj = view.trajectory
     for a, b in itertools.pairwise(traj.positions):
@@ -72,6 +73,7 @@ def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
     assert view.nbv.orientation_error_rad < math.radians(1.0)
     targets = harvest_targets(fruit, planner.config.sequence)
     q = {arm: None for arm in ("left_arm", "right_arm")}
+    checker.set_joints(open_cage)  # as the planner checks the sequence's arm steps
     for step in plan.steps:
         if step.trajectory is None:
             continue

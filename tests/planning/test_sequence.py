@@ -44,10 +44,9 @@ def test_left_target_is_the_cage_target_translated_along_the_fruit_axis() -> Non
     t = harvest_targets(fruit, cfg)
     d = t["left_arm"]["grasp"].position_M - t["right_arm"]["cage"].position_M
     np.testing.assert_allclose(d[:2], 0.0, atol=1e-12)  # T is a translation along the axis
+    # The pincher above the fruit's top, the cage's ring just below its bottom.
     assert d[2] == pytest.approx(
-        0.10 * (0.5 - cfg.cage_grip_above_centre_fraction)
-        + dac.CAGE_FINGERTIP_ABOVE_TOOL_M
-        + cfg.grasp_above_fruit_m
+        0.10 + cfg.grasp_above_fruit_m - dac.CAGE_RING_BELOW_TOOL_M + cfg.cage_ring_below_fruit_m
     )
     assert t["left_arm"]["grasp"].pitch == 0.0  # horizontal approach to the vertical stem
     # The cage starts below the fruit, clear of it.
@@ -102,9 +101,46 @@ def test_a_collision_rejection_is_reported_for_its_step() -> None:
 
         def under_fruit_is_blocked(q):
             d = arm_chain("right_arm").position(q) - fruit.center_M
-            return not (np.hypot(d[0], d[1]) < 0.03 and -0.15 < d[2] < -0.08)
+            return not (np.hypot(d[0], d[1]) < 0.03 and -0.15 < d[2] < -0.06)
 
         return under_fruit_is_blocked
 
     with pytest.raises(SequenceStepError, match="right_pre_encircle"):
         plan_harvest(fruit, FOLDED, validity, _straight)
+
+
+def test_a_blocked_start_below_the_fruit_is_retried_higher() -> None:
+    fruit = FruitTarget.hanging(dac.IDEAL_FRUIT_IN_MOUNT_M, 0.10)
+    cfg = SequenceConfig()
+    default = harvest_targets(fruit, cfg)["right_arm"]["pre_encircle"].position_M
+
+    def validity(arm, allow, q_by_arm):
+        if arm == "left_arm" or "cage_fruit" in allow:
+            return lambda q: True
+        # Only the default start below the fruit is blocked.
+        return lambda q: float(np.linalg.norm(arm_chain(arm).position(q) - default)) > 0.002
+
+    plan = plan_harvest(fruit, FOLDED, validity, _straight, cfg)
+    step = next(p for p in plan.steps if p.step.name == "right_pre_encircle")
+    reached = arm_chain("right_arm").position(step.trajectory.positions[-1])
+    assert reached[2] == pytest.approx(default[2] + 0.005, abs=1e-3)
+
+
+def test_a_pincher_blocked_high_on_the_stem_grasps_lower() -> None:
+    fruit = FruitTarget.hanging(dac.IDEAL_FRUIT_IN_MOUNT_M, 0.10)
+    cfg = SequenceConfig()
+    top = fruit.center_M[2] + 0.05
+
+    def validity(arm, allow, q_by_arm):
+        if arm == "right_arm":
+            return lambda q: True
+        # A branch 24 mm above the fruit's top: the pincher may not come higher than that.
+        return lambda q: arm_chain(arm).position(q)[2] < top + 0.024
+
+    plan = plan_harvest(fruit, FOLDED, validity, _straight, cfg)
+    step = next(p for p in plan.steps if p.step.name == "left_to_peduncle")
+    reached = arm_chain("left_arm").position(step.trajectory.positions[-1])
+    assert reached[2] == pytest.approx(top + 0.022, abs=1e-3)  # 30 → 26 → 22 mm
+    # Nothing lower than the minimum is tried.
+    with pytest.raises(SequenceStepError, match="left_"):
+        plan_harvest(fruit, FOLDED, lambda a, al, q: lambda q: a == "right_arm", _straight)

@@ -255,6 +255,12 @@ class TriManualPlanner:
         ) -> JointTrajectory:
             return self._path(arm, q_a, q_b, is_valid)
 
+        # The cage moves open (fingers splayed) in every arm step up to the encircle; it is
+        # checked so (the fingers' claw tips point inwards when straight).
+        fingers = [f"right_finger{i}" for i in range(3)]
+        saved = self.checker.qpos
+        if any(s.name in ("right_pre_encircle", "right_encircle") for s in sequence):
+            self.checker.set_joints({f: dac.CAGE_CLOSE_RANGE_RAD[0] for f in fingers})
         try:
             return plan_harvest(
                 fruit,
@@ -266,6 +272,10 @@ class TriManualPlanner:
             )
         finally:
             self.checker.set_acm(self._base_acm)
+            m = self.checker.model
+            self.checker.set_joints(
+                {f: float(saved[m.jnt_qposadr[m.joint(f).id]]) for f in fingers}
+            )
 
     def _path(
         self, arm: str, q_a: NDArray[np.float64], q_b: NDArray[np.float64], is_valid: IsValid

@@ -170,13 +170,11 @@ class SequenceConfig:
             [m]: the jaws' tips (19 mm ahead of the grooves) clear of the stem.
         pre_encircle_below_m: cage tool point below the fruit's bottom before encircling [m]:
             the fingers reach 4 cm above it, so their tips start 5 mm below the fruit.
-        cage_grip_above_centre_fraction: where the cage's fingertips close, above the fruit's
-            centre, as a fraction of its length. The pear-shaped avocado is widest 0.13 L below
-            its centre; fingertips closing on or below that section squeeze the fruit up and out
-            of the cage once it is free (the dry runs lost it from the tips as the arm folded),
-            while tips closing above it, on the upper body, hold the fruit in a basket. Their
-            downward wedge on the upper taper (under 3 × 11 N × sin 30°) stays well below the
-            abscission's pull threshold now that the pincher holds the stem.
+        pre_encircle_below_min_m: the highest start tried when that is out of reach (the
+            splayed fingers' tips then pass beside the fruit's narrow bottom) [m].
+        cage_ring_below_fruit_m: the cage's ring this far below the fruit's bottom when it
+            closes [m]: the claw fingers' shanks then pass the fruit's widest section and their
+            tips close over its upper body (dual_arm_constants, "claw").
         retract_m: how far the cage moves down and back with the fruit [m].
         detach_roll_rad: cage roll that twists the fruit off [rad]: most of the roll servo's
             240°, since the 3-4 cm of pedicel between pincher and fruit twists at about
@@ -190,7 +188,8 @@ class SequenceConfig:
     grasp_step_m: float = 0.004
     pregrasp_backoff_m: float = 0.06
     pre_encircle_below_m: float = 0.045
-    cage_grip_above_centre_fraction: float = 0.05
+    pre_encircle_below_min_m: float = 0.025
+    cage_ring_below_fruit_m: float = 0.005
     retract_m: float = 0.08
     detach_roll_rad: float = math.radians(200.0)
     end_effector_time_s: float = 0.8
@@ -244,8 +243,8 @@ def harvest_targets(fruit: FruitTarget, config: SequenceConfig) -> dict[str, dic
     """
     a = fruit.axis_M / np.linalg.norm(fruit.axis_M)
     L = fruit.length_m
-    grip = fruit.center_M + a * config.cage_grip_above_centre_fraction * L
-    cage = grip - a * dac.CAGE_FINGERTIP_ABOVE_TOOL_M
+    bottom = fruit.center_M - a * (L / 2)
+    cage = bottom + a * (dac.CAGE_RING_BELOW_TOOL_M - config.cage_ring_below_fruit_m)
     grasp = fruit.center_M + a * (L / 2 + config.grasp_above_fruit_m)
     shoulder = np.array(dac.LEFT_SHOULDER_M)
     approach = grasp - shoulder
@@ -360,29 +359,33 @@ def plan_harvest(
 
     The pincher's grasp height starts at ``config.grasp_above_fruit_m``; when the pincher
     collides there (a short peduncle under a thick branch), the plan is repeated with the grasp
-    ``config.grasp_step_m`` lower, down to ``config.grasp_above_fruit_min_m``. Any other failure
-    is raised at once. Arguments and errors: :func:`plan_harvest_at`.
+    ``config.grasp_step_m`` lower, down to ``config.grasp_above_fruit_min_m``. Likewise, when
+    the cage cannot reach below the fruit (a fruit at the far edge of the right arm's reach),
+    it starts 5 mm higher, up to ``config.pre_encircle_below_min_m``. Any other failure is
+    raised at once (the first failure, if every retry fails too). Arguments and errors:
+    :func:`plan_harvest_at`.
     """
     config = config or SequenceConfig()
     first: SequenceStepError | None = None
-    height = config.grasp_above_fruit_m
+    cfg = config
     while True:
         try:
-            return plan_harvest_at(
-                fruit,
-                q_start,
-                validity,
-                plan_path,
-                replace(config, grasp_above_fruit_m=height),
-                sequence,
-            )
+            return plan_harvest_at(fruit, q_start, validity, plan_path, cfg, sequence)
         except SequenceStepError as exc:
             first = first or exc
-            left_grasp = exc.step in _LEFT_GRASP_STEPS and "rejected by is_valid" in exc.reason
-            height -= config.grasp_step_m
-            if not left_grasp or height < config.grasp_above_fruit_min_m - 1e-9:
+            if exc.step in _LEFT_GRASP_STEPS and "rejected by is_valid" in exc.reason:
+                cfg = replace(cfg, grasp_above_fruit_m=cfg.grasp_above_fruit_m - cfg.grasp_step_m)
+                if cfg.grasp_above_fruit_m < cfg.grasp_above_fruit_min_m - 1e-9:
+                    raise first from None
+                what = f"the grasp {cfg.grasp_above_fruit_m * 1e3:.0f} mm above the fruit"
+            elif exc.step == "right_pre_encircle":
+                cfg = replace(cfg, pre_encircle_below_m=cfg.pre_encircle_below_m - 0.005)
+                if cfg.pre_encircle_below_m < cfg.pre_encircle_below_min_m - 1e-9:
+                    raise first from None
+                what = f"the cage {cfg.pre_encircle_below_m * 1e3:.0f} mm below the fruit"
+            else:
                 raise first from None
-            logger.info("%s; trying the grasp %.0f mm above the fruit", exc, height * 1e3)
+            logger.info("%s; trying %s", exc, what)
 
 
 def plan_harvest_at(

@@ -155,6 +155,7 @@ def add_tree(
     n_branches = _integers(rng, config.branches)
     azimuth0 = rng.uniform(0, 2 * math.pi)
     branch_segments: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+    branch_radii: list[float] = []
     for b in range(n_branches):
         az = azimuth0 + 2 * math.pi * b / n_branches + rng.uniform(-0.3, 0.3)
         el = math.radians(_uniform(rng, config.branch_elevation_deg))
@@ -174,8 +175,9 @@ def add_tree(
             **collide,
         )
         branch_segments.append((start, end))
+        branch_radii.append(radius)
 
-    anchors = _fruit_anchors(config, branch_segments, np.zeros(3), rng)
+    anchors = _fruit_anchors(config, branch_segments, branch_radii, np.zeros(3), rng)
     leaf_bodies: list[str] = []
     wind_bodies: list[WindBody] = []
     for b, (start, end) in enumerate(branch_segments):
@@ -240,21 +242,30 @@ def _clear_of_fruit(
 def _fruit_anchors(
     config: TreeConfig,
     branches: list[tuple[NDArray[np.float64], NDArray[np.float64]]],
+    radii: list[float],
     base: NDArray[np.float64],
     rng: np.random.Generator,
 ) -> NDArray[np.float64]:
-    """Fruit anchor points (world) on the branches' undersides within the height band."""
+    """Fruit anchor points (world) on the branches' undersides within the height band: the
+    peduncle starts at the bark, r / cos(elevation) below the branch's axis (anchors on the
+    axis hung the stem through the lower half of the branch)."""
     lo, hi = config.fruit_anchor_height_m
     want = _integers(rng, config.fruits_per_tree)
+
+    def underside(start: NDArray[np.float64], end: NDArray[np.float64], r: float, t: float):
+        d = end - start
+        cos_el = float(np.hypot(d[0], d[1]) / np.linalg.norm(d))
+        return start + t * d - np.array([0.0, 0.0, r / max(cos_el, 0.3)])
+
     candidates = []
-    for start, end in branches:
+    for (start, end), r in zip(branches, radii, strict=True):
         for t in np.linspace(0.3, 0.95, 14):
-            p = start + t * (end - start)
+            p = underside(start, end, r, t)
             if lo <= p[2] <= hi:
                 candidates.append(p)
     if not candidates:  # low trees: hang from the lowest branch points
-        for start, end in branches:
-            candidates.append(start + 0.6 * (end - start))
+        for (start, end), r in zip(branches, radii, strict=True):
+            candidates.append(underside(start, end, r, 0.6))
     cand = np.array(candidates)
     front = cand[:, 0] < 0.0  # the row's robot side: the robot approaches from −x
     anchors: list[NDArray[np.float64]] = []
