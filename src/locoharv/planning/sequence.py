@@ -20,7 +20,8 @@ Task-space targets (all in the mount frame M, the fruit hanging along −axis):
   stem between their tips);
 - ``cage``: just above the fruit's centre, on its axis (X_R^G), where the fingertips close;
 - ``pre_encircle``: below the fruit on its axis, clear of it;
-- ``retract``: the right arm lowered and pulled back with the fruit; the left arm backed off.
+- ``retract``: the right arm lowered and pulled back with the fruit; the left arm backed off
+  along its approach.
 """
 
 from __future__ import annotations
@@ -132,7 +133,7 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step(
         "left_retract",
         arm="left_arm",
-        target="pregrasp",
+        target="retract",
         allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
     ),
     Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",)),
@@ -143,7 +144,9 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
 
 # The left arm's steps whose targets move with the grasp height.
 _LEFT_GRASP_STEPS = frozenset(
-    s.name for s in HARVEST_SEQUENCE if s.arm == "left_arm" and s.target in ("grasp", "pregrasp")
+    s.name
+    for s in HARVEST_SEQUENCE
+    if s.arm == "left_arm" and s.target in ("grasp", "pregrasp", "retract")
 )
 
 # The sequence in two phases. Once the pincher holds the peduncle, the fruit hangs from the pinch
@@ -167,9 +170,12 @@ class SequenceConfig:
             (the pads then clear the fruit's top by 10 mm) [m].
         grasp_step_m: how much lower each further try grasps [m].
         pregrasp_backoff_m: pre-grasp distance behind the grasp, along the pincher's approach
-            [m]: the jaws' tips (19 mm ahead of the grooves) clear of the stem.
+            [m]: the pads' tips (19 mm ahead of the tool point) 6 cm clear of the stem, so that
+            the arm's swing there cannot knock a swaying stem (at 6 cm, tracking errors and
+            sway let a pad graze it and set a lab fruit swinging by ±4 cm).
+        left_retract_m: how far the opened pincher backs off the stem after the twist [m].
         pre_encircle_below_m: cage tool point below the fruit's bottom before encircling [m]:
-            the fingers reach 4 cm above it, so their tips start 5 mm below the fruit.
+            the open fingers reach 4.4 cm above it, so their tips start 1.6 cm below the fruit.
         pre_encircle_below_min_m: the highest start tried when that is out of reach (the
             splayed fingers' tips then pass beside the fruit's narrow bottom) [m].
         cage_ring_below_fruit_m: the cage's ring this far below the fruit's bottom when it
@@ -186,8 +192,9 @@ class SequenceConfig:
     grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
     grasp_above_fruit_min_m: float = 0.018
     grasp_step_m: float = 0.004
-    pregrasp_backoff_m: float = 0.06
-    pre_encircle_below_m: float = 0.045
+    pregrasp_backoff_m: float = 0.08
+    left_retract_m: float = 0.04
+    pre_encircle_below_m: float = 0.06
     pre_encircle_below_min_m: float = 0.025
     cage_ring_below_fruit_m: float = 0.005
     retract_m: float = 0.08
@@ -263,7 +270,11 @@ def harvest_targets(fruit: FruitTarget, config: SequenceConfig) -> dict[str, dic
     back /= max(float(np.linalg.norm(back)), 1e-9)
     retract = cage + config.retract_m * (back - a) / math.sqrt(2.0)
     return {
-        "left_arm": {"grasp": TaskTarget(grasp, 0.0), "pregrasp": TaskTarget(pregrasp, 0.0)},
+        "left_arm": {
+            "grasp": TaskTarget(grasp, 0.0),
+            "pregrasp": TaskTarget(pregrasp, 0.0),
+            "retract": TaskTarget(grasp - config.left_retract_m * approach, 0.0),
+        },
         "right_arm": {
             "cage": TaskTarget(cage, None),
             "pre_encircle": TaskTarget(pre_encircle, None),
