@@ -44,9 +44,10 @@ def test_left_target_is_the_cage_target_translated_along_the_fruit_axis() -> Non
     t = harvest_targets(fruit, cfg)
     d = t["left_arm"]["grasp"].position_M - t["right_arm"]["cage"].position_M
     np.testing.assert_allclose(d[:2], 0.0, atol=1e-12)  # T is a translation along the axis
-    # The pincher above the fruit's top, the cage's ring just below its bottom.
     assert d[2] == pytest.approx(
-        0.10 + cfg.grasp_above_fruit_m - dac.CAGE_RING_BELOW_TOOL_M + cfg.cage_ring_below_fruit_m
+        0.10 * (0.5 - cfg.cage_grip_above_centre_fraction)
+        + dac.CAGE_FINGERTIP_ABOVE_TOOL_M
+        + cfg.grasp_above_fruit_m
     )
     assert t["left_arm"]["grasp"].pitch == 0.0  # horizontal approach to the vertical stem
     # The cage starts below the fruit, clear of it.

@@ -217,7 +217,7 @@ class MissionConfig:
     standoff_fruit_B_m: tuple[float, float] = (1.15, 0.0)
     release_between_fruits: bool = True
     end_effector_time_s: float = 0.8
-    carry_speed_fraction: float = 0.4
+    carry_speed_fraction: float = 0.2
     survey_spot_arm_q: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:

@@ -256,7 +256,7 @@ class TriManualPlanner:
             return self._path(arm, q_a, q_b, is_valid)
 
         # The cage moves open (fingers splayed) in every arm step up to the encircle; it is
-        # checked so (the fingers' claw tips point inwards when straight).
+        # checked so (splayed fingers reach wider than straight ones).
         fingers = [f"right_finger{i}" for i in range(3)]
         saved = self.checker.qpos
         if any(s.name in ("right_pre_encircle", "right_encircle") for s in sequence):

@@ -173,14 +173,19 @@ class SequenceConfig:
             [m]: the pads' tips (19 mm ahead of the tool point) 6 cm clear of the stem, so that
             the arm's swing there cannot knock a swaying stem (at 6 cm, tracking errors and
             sway let a pad graze it and set a lab fruit swinging by ±4 cm).
+        pregrasp_backoff_min_m: the closest pre-grasp tried when the arm cannot reach that far
+            back (a fruit near the mount) [m].
         left_retract_m: how far the opened pincher backs off the stem after the twist [m].
         pre_encircle_below_m: cage tool point below the fruit's bottom before encircling [m]:
-            the open fingers reach 4.4 cm above it, so their tips start 1.6 cm below the fruit.
+            the open fingers reach 3.6 cm above it, so their tips start 2.4 cm below the fruit.
         pre_encircle_below_min_m: the highest start tried when that is out of reach (the
             splayed fingers' tips then pass beside the fruit's narrow bottom) [m].
-        cage_ring_below_fruit_m: the cage's ring this far below the fruit's bottom when it
-            closes [m]: the claw fingers' shanks then pass the fruit's widest section and their
-            tips close over its upper body (dual_arm_constants, "claw").
+        cage_grip_above_centre_fraction: where the cage's fingertips close, above the fruit's
+            centre, as a fraction of its length. The pear-shaped avocado is widest 0.13 L below
+            its centre; fingertips closing on or below that section squeeze the fruit up and out
+            of the cage once it is free (the dry runs lost it from the tips as the arm folded),
+            while tips closing above it hold it better. (Claw-tipped fingers that reach over
+            the fruit were tried: their tips met the fruit's bottom on the way up too often.)
         retract_m: how far the cage moves down and back with the fruit [m].
         detach_roll_rad: cage roll that twists the fruit off [rad]: most of the roll servo's
             240°, since the 3-4 cm of pedicel between pincher and fruit twists at about
@@ -193,10 +198,11 @@ class SequenceConfig:
     grasp_above_fruit_min_m: float = 0.018
     grasp_step_m: float = 0.004
     pregrasp_backoff_m: float = 0.08
+    pregrasp_backoff_min_m: float = 0.05
     left_retract_m: float = 0.04
     pre_encircle_below_m: float = 0.06
     pre_encircle_below_min_m: float = 0.025
-    cage_ring_below_fruit_m: float = 0.005
+    cage_grip_above_centre_fraction: float = 0.05
     retract_m: float = 0.08
     detach_roll_rad: float = math.radians(200.0)
     end_effector_time_s: float = 0.8
@@ -250,8 +256,8 @@ def harvest_targets(fruit: FruitTarget, config: SequenceConfig) -> dict[str, dic
     """
     a = fruit.axis_M / np.linalg.norm(fruit.axis_M)
     L = fruit.length_m
-    bottom = fruit.center_M - a * (L / 2)
-    cage = bottom + a * (dac.CAGE_RING_BELOW_TOOL_M - config.cage_ring_below_fruit_m)
+    grip = fruit.center_M + a * config.cage_grip_above_centre_fraction * L
+    cage = grip - a * dac.CAGE_FINGERTIP_ABOVE_TOOL_M
     grasp = fruit.center_M + a * (L / 2 + config.grasp_above_fruit_m)
     shoulder = np.array(dac.LEFT_SHOULDER_M)
     approach = grasp - shoulder
@@ -372,7 +378,9 @@ def plan_harvest(
     collides there (a short peduncle under a thick branch), the plan is repeated with the grasp
     ``config.grasp_step_m`` lower, down to ``config.grasp_above_fruit_min_m``. Likewise, when
     the cage cannot reach below the fruit (a fruit at the far edge of the right arm's reach),
-    it starts 5 mm higher, up to ``config.pre_encircle_below_min_m``. Any other failure is
+    it starts 5 mm higher, up to ``config.pre_encircle_below_min_m``; and when the pre-grasp is
+    out of the left arm's reach, it comes 1 cm closer, down to ``config.pregrasp_backoff_min_m``.
+    Any other failure is
     raised at once (the first failure, if every retry fails too). Arguments and errors:
     :func:`plan_harvest_at`.
     """
@@ -389,6 +397,11 @@ def plan_harvest(
                 if cfg.grasp_above_fruit_m < cfg.grasp_above_fruit_min_m - 1e-9:
                     raise first from None
                 what = f"the grasp {cfg.grasp_above_fruit_m * 1e3:.0f} mm above the fruit"
+            elif exc.step == "left_pregrasp" and "rejected by is_valid" not in exc.reason:
+                cfg = replace(cfg, pregrasp_backoff_m=cfg.pregrasp_backoff_m - 0.01)
+                if cfg.pregrasp_backoff_m < cfg.pregrasp_backoff_min_m - 1e-9:
+                    raise first from None
+                what = f"the pre-grasp {cfg.pregrasp_backoff_m * 1e2:.0f} cm behind the stem"
             elif exc.step == "right_pre_encircle":
                 cfg = replace(cfg, pre_encircle_below_m=cfg.pre_encircle_below_m - 0.005)
                 if cfg.pre_encircle_below_m < cfg.pre_encircle_below_min_m - 1e-9:

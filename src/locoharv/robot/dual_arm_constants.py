@@ -247,23 +247,12 @@ PINCHER_JAW_HALF_HEIGHT_M = 0.008
 # Ring radius 55 mm clears the widest fruit (0.72 × 12 cm = 86 mm) by 12 mm; open, the fingers
 # splay outward (−0.35 rad) so the cage rises around a swinging fruit with margin; the ring is
 # carried from underneath (a turntable), so the fingers never meet their own bracket.
-# Each finger is a claw: a straight 5 cm shank up from its hinge on the ring, then a 3 cm tip bent
-# 45° inwards. Closing, the tips reach over the fruit's upper body, so a freed fruit sits in a
-# basket. (Straight fingers hinged below the fruit touch its lower body first and squeeze it up
-# and out of the cage; the orchard twin lost it that way as the wind swung it.)
 CAGE_RING_RADIUS_M = 0.055
-CAGE_FINGER_SHANK_M = 0.05
-CAGE_FINGER_TIP_M = 0.03
-CAGE_FINGER_TIP_BEND_RAD = math.radians(45.0)
-CAGE_FINGER_LENGTH_M = CAGE_FINGER_SHANK_M + CAGE_FINGER_TIP_M
+CAGE_FINGER_LENGTH_M = 0.07
 # The ring sits this far below the cage's tool point, along its axis [m]; the fingertips reach
-# CAGE_FINGERTIP_ABOVE_TOOL_M above the tool point (fingers straight).
+# CAGE_FINGERTIP_ABOVE_TOOL_M above it, and that is where a closing cage first grips.
 CAGE_RING_BELOW_TOOL_M = 0.03
-CAGE_FINGERTIP_ABOVE_TOOL_M = (
-    CAGE_FINGER_SHANK_M
-    + CAGE_FINGER_TIP_M * math.cos(CAGE_FINGER_TIP_BEND_RAD)
-    - CAGE_RING_BELOW_TOOL_M
-)
+CAGE_FINGERTIP_ABOVE_TOOL_M = CAGE_FINGER_LENGTH_M - CAGE_RING_BELOW_TOOL_M
 CAGE_CLOSE_RANGE_RAD = (-0.35, 0.9)
 # The cage servo closes the fingers through a 3:1 reduction (its 240° cover the fingers' 72° range
 # three times over, so it can): the three fingers share 3 × 1.7 N·m, 24 N at each 7 cm fingertip.

@@ -452,35 +452,14 @@ def _add_cage(link: mujoco.MjsBody) -> None:
             armature=dac.CAGE_GEAR_RATIO**2 * dac.SERVO.armature / 3,
             damping=dac.CAGE_GEAR_RATIO**2 * dac.SERVO.back_emf_damping / 3,
         )
-        shank = dac.CAGE_FINGER_SHANK_M
-        bend = dac.CAGE_FINGER_TIP_BEND_RAD
-        tip = np.array([0.0, 0.0, shank]) + dac.CAGE_FINGER_TIP_M * (
-            -radial * math.sin(bend) + np.array([0.0, 0.0, math.cos(bend)])
-        )
-        share = dac.CAGE_FINGER_TIP_M / L
         _capsule(
-            finger,
-            f"right_finger{i}_geom",
-            (0, 0, 0),
-            (0, 0, shank),
-            0.007,
-            _PAD_RGBA,
-            finger_mass * (1 - share),
+            finger, f"right_finger{i}_geom", (0, 0, 0), (0, 0, L), 0.007, _PAD_RGBA, finger_mass
         )
-        _capsule(
-            finger,
-            f"right_finger{i}_tip",
-            (0, 0, shank),
-            tuple(tip),
-            0.007,
-            _PAD_RGBA,
-            finger_mass * share,
-        )
-        for pad in finger.geoms:
-            pad.friction = [dac.GRIP_FRICTION, 0.02, 0.002]
-            pad.condim = 4
-            pad.solref = list(dac.GRIP_SOLREF)
-            pad.solimp = list(dac.GRIP_SOLIMP)
+        pad = finger.geoms[0]
+        pad.friction = [dac.GRIP_FRICTION, 0.02, 0.002]
+        pad.condim = 4
+        pad.solref = list(dac.GRIP_SOLREF)
+        pad.solimp = list(dac.GRIP_SOLIMP)
 
 
 def add_robot(spec: mujoco.MjSpec, pos: tuple[float, float, float] | None = None) -> None:
