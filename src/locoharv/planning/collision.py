@@ -90,10 +90,13 @@ CAGE_BODIES: tuple[str, ...] = ("right_ring", "right_finger0", "right_finger1", 
 #   where the real links nest; the el0 limit is what keeps them apart, and no other joint moves
 #   the forearm's capsule relative to the humerus (el1 rolls about the forearm's own axis).
 # - The legs stand on the ground, which (floor, terrain, rocks) belongs to the world body.
+# - The pincher's two jaws close onto each other (on a thin stem their pads come within the
+#   planner's clearance of each other).
 # Mount and small-arm links do not touch in any configuration (20 000 random samples).
 _BY_DESIGN: tuple[tuple[str, str], ...] = (
     ("arm_link_sh1", "arm_link_el1"),
     (ROBOT_ROOT_BODY, "world"),
+    ("left_jaw", "left_jaw_b"),
 )
 OCCUPANCY_NAME = "occupancy"  # the "body" an occupancy hit is reported against
 
