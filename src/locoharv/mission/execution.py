@@ -60,9 +60,8 @@ def follow_with_correction(
         if worst < CORRECTION_TOLERANCE_RAD:
             break
         if worst > CORRECTION_MAX_RAD:
-            logger.warning(
-                "%s: %.1f° from its goal, blocked? not correcting", arm, np.degrees(worst)
-            )
+            # The caller judges a blocked arm (the mission's collision_abort); this is detail.
+            logger.info("%s: %.1f° from its goal, blocked? not correcting", arm, np.degrees(worst))
             break
         start = robot.joint_positions(arm)
         offset = np.clip(command + error - goal, -CORRECTION_MAX_RAD, CORRECTION_MAX_RAD)
