@@ -171,8 +171,8 @@ class SequenceConfig:
         grasp_step_m: how much lower each further try grasps [m].
         pregrasp_backoff_m: pre-grasp distance behind the grasp, along the pincher's approach
             [m]: the pads' tips (19 mm ahead of the tool point) 6 cm clear of the stem, so that
-            the arm's swing there cannot knock a swaying stem (at 6 cm, tracking errors and
-            sway let a pad graze it and set a lab fruit swinging by ±4 cm).
+            the arm's swing there cannot knock a swaying stem (from a 6 cm pre-grasp, tracking
+            errors and sway let a pad graze it and set a lab fruit swinging by ±4 cm).
         pregrasp_backoff_min_m: the closest pre-grasp tried when the arm cannot reach that far
             back (a fruit near the mount) [m].
         left_retract_m: how far the opened pincher backs off the stem after the twist [m].
@@ -380,9 +380,8 @@ def plan_harvest(
     the cage cannot reach below the fruit (a fruit at the far edge of the right arm's reach),
     it starts 5 mm higher, up to ``config.pre_encircle_below_min_m``; and when the pre-grasp is
     out of the left arm's reach, it comes 1 cm closer, down to ``config.pregrasp_backoff_min_m``.
-    Any other failure is
-    raised at once (the first failure, if every retry fails too). Arguments and errors:
-    :func:`plan_harvest_at`.
+    Any other failure is raised at once (the first failure, if every retry fails too).
+    Arguments and errors: :func:`plan_harvest_at`.
     """
     config = config or SequenceConfig()
     first: SequenceStepError | None = None
