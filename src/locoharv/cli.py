@@ -533,6 +533,12 @@ def _harvest_kwargs(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _interrupted_runs(console: Any, out: Path) -> int:
+    """Ctrl-C in a command of several runs (paper, sensitivity)."""
+    console.print(f"[yellow]interrupted:[/] finished trials kept in {out}; rerun with --resume")
+    return 130
+
+
 def _interrupted(console: Any, out: Path) -> int:
     summary = json.loads((out / "summary.json").read_text())
     console.print(
@@ -588,8 +594,7 @@ def cmd_experiment_paper(args: argparse.Namespace) -> int:
                 **_harvest_kwargs(args),
             )
     except KeyboardInterrupt:
-        console.print(f"[yellow]interrupted:[/] finished trials kept in {out}; rerun with --resume")
-        return 130
+        return _interrupted_runs(console, out)
     table = Table(
         title=f"Table I: single-attempt success (seed {args.seed})",
         caption="successes/trials = rate (Wilson 95 % interval, %)",
@@ -630,8 +635,7 @@ def cmd_experiment_sensitivity(args: argparse.Namespace) -> int:
                 **_harvest_kwargs(args),
             )
     except KeyboardInterrupt:
-        console.print(f"[yellow]interrupted:[/] finished trials kept in {out}; rerun with --resume")
-        return 130
+        return _interrupted_runs(console, out)
     for name, axis in result["axes"].items():
         table = Table(title=f"{name}: {axis['label']}")
         table.add_column("value", justify="right")

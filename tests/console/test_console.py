@@ -100,7 +100,7 @@ def _still(session: ConsoleSession, wall_s: float = 1.0) -> bool:
 @pytest.fixture(scope="module")
 def browser() -> Iterator[Any]:
     if not CHROMIUM.exists():
-        pytest.skip(f"Chromium not found at {CHROMIUM}: run scripts/system-deps.sh")
+        pytest.fail(f"Chromium not found at {CHROMIUM}: run scripts/system-deps.sh")
     with playwright_sync.sync_playwright() as p:
         b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         yield b

@@ -184,8 +184,7 @@ class TriManualPlanner:
         try:
             c.set_arm("spot_arm", q_spot)
             c.set_arm("right_arm", dac.RIGHT_ARM.extended)
-            height = cfg.grasp_above_fruit_m
-            while height >= cfg.grasp_above_fruit_min_m - 1e-9:
+            for height in cfg.grasp_heights():
                 targets = harvest_targets(fruit, replace(cfg, grasp_above_fruit_m=height))
                 left = targets["left_arm"]
                 q_ref = np.array(dac.LEFT_ARM.extended)
@@ -202,7 +201,6 @@ class TriManualPlanner:
                     q_ref = sol.q
                 if ok:
                     return True
-                height -= cfg.grasp_step_m
             return False
         finally:
             c.set_acm(self._base_acm)

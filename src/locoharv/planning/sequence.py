@@ -89,6 +89,15 @@ class Step:
     concurrent: bool = False
 
 
+# While the pincher holds the stem, its pads may touch the fruit's neck below (a short
+# pedicel): allowed until the pincher has backed off; the cage may touch the fruit once it
+# encircles it.
+_PINCHED: tuple[Literal["pincher_peduncle", "pincher_fruit", "cage_fruit"], ...] = (
+    "pincher_peduncle",
+    "pincher_fruit",
+)
+_HOLDING_BOTH = (*_PINCHED, "cage_fruit")
+
 HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step("open_pincher", end_effector="pincher", value=0.0, concurrent=True),
     Step("open_cage", end_effector="cage", value=0.0, concurrent=True),
@@ -98,43 +107,41 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step("left_to_peduncle", arm="left_arm", target="grasp", allow=("pincher_peduncle",)),
     Step("pinch", end_effector="pincher", value=1.0, allow=("pincher_peduncle",)),
     Step("ready_roll", end_effector="roll", value=None, concurrent=True),
-    # While the pincher holds the stem, its pads may touch the fruit's neck below (a short
-    # pedicel): allowed until the pincher has backed off.
     Step(
         "right_pre_encircle",
         arm="right_arm",
         target="pre_encircle",
-        allow=("pincher_peduncle", "pincher_fruit"),
+        allow=_PINCHED,
     ),
     Step(
         "right_encircle",
         arm="right_arm",
         target="cage",
-        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+        allow=_HOLDING_BOTH,
     ),
     Step(
         "close_cage",
         end_effector="cage",
         value=1.0,
-        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+        allow=_HOLDING_BOTH,
     ),
     Step(
         "rotate",
         end_effector="roll",
         value=None,
-        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+        allow=_HOLDING_BOTH,
     ),
     Step(
         "release_peduncle",
         end_effector="pincher",
         value=0.0,
-        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+        allow=_HOLDING_BOTH,
     ),
     Step(
         "left_retract",
         arm="left_arm",
         target="retract",
-        allow=("pincher_peduncle", "pincher_fruit", "cage_fruit"),
+        allow=_HOLDING_BOTH,
     ),
     Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",)),
     Step("fold_left", arm="left_arm", target="folded", allow=("cage_fruit",)),
@@ -207,6 +214,13 @@ class SequenceConfig:
     detach_roll_rad: float = math.radians(200.0)
     end_effector_time_s: float = 0.8
     rate_hz: float = 10.0
+
+    def grasp_heights(self) -> tuple[float, ...]:
+        """The grasp heights tried, highest first: ``grasp_above_fruit_m`` down to
+        ``grasp_above_fruit_min_m`` in ``grasp_step_m`` steps [m]."""
+        span = self.grasp_above_fruit_m - self.grasp_above_fruit_min_m
+        n = max(math.floor(span / self.grasp_step_m + 1e-9), 0)
+        return tuple(self.grasp_above_fruit_m - k * self.grasp_step_m for k in range(n + 1))
 
 
 @dataclass(frozen=True)
@@ -392,9 +406,10 @@ def plan_harvest(
         except SequenceStepError as exc:
             first = first or exc
             if exc.step in _LEFT_GRASP_STEPS and "rejected by is_valid" in exc.reason:
-                cfg = replace(cfg, grasp_above_fruit_m=cfg.grasp_above_fruit_m - cfg.grasp_step_m)
-                if cfg.grasp_above_fruit_m < cfg.grasp_above_fruit_min_m - 1e-9:
+                lower = cfg.grasp_heights()[1:]
+                if not lower:
                     raise first from None
+                cfg = replace(cfg, grasp_above_fruit_m=lower[0])
                 what = f"the grasp {cfg.grasp_above_fruit_m * 1e3:.0f} mm above the fruit"
             elif exc.step == "left_pregrasp" and "rejected by is_valid" not in exc.reason:
                 cfg = replace(cfg, pregrasp_backoff_m=cfg.pregrasp_backoff_m - 0.01)
