@@ -18,6 +18,7 @@ p_color = R · p_depth + t, with R stored column-major: that is ``X_color_depth`
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,6 +94,7 @@ class RealSenseCamera:
         self.color_intrinsics: PinholeIntrinsics | None = None
         self.depth_intrinsics: PinholeIntrinsics | None = None
         self.X_color_depth = np.eye(4)
+        self._max_skew_ms = 500.0 / 30
 
     def start(self) -> RealSenseCamera:
         """Start streaming; reads both intrinsics and the extrinsics.
@@ -122,6 +124,8 @@ class RealSenseCamera:
             profile.get_device().as_playback().set_real_time(False)
         color = profile.get_stream(rs.stream.color)
         depth = profile.get_stream(rs.stream.depth)
+        # A pair belongs together when it is less than half a frame period apart.
+        self._max_skew_ms = 500.0 / max(color.fps(), 1)
         self.color_intrinsics = _intrinsics(color)
         self.depth_intrinsics = _intrinsics(depth)
         self.X_color_depth = X_from_extrinsics(depth.get_extrinsics_to(color))
@@ -161,14 +165,29 @@ class RealSenseCamera:
         if self._pipeline is None:
             raise LocoHarvError("RealSenseCamera.frame() before start()")
         rs = _rs()
-        try:
-            frames = self._pipeline.wait_for_frames(int(self.config.timeout_s * 1e3))
-        except RuntimeError as exc:
-            raise LocoHarvError(f"RealSense: no frame within {self.config.timeout_s} s") from exc
-        color = frames.first_or_default(rs.stream.color)
-        depth = frames.first_or_default(rs.stream.depth)
-        if not color or not depth:
-            raise LocoHarvError("RealSense: a frameset without colour or depth")
+        # The syncer may hand out a frameset with one stream, or (under load, seen in
+        # playback) colour and depth from different instants; skip those until a matched
+        # pair arrives.
+        deadline = time.monotonic() + self.config.timeout_s
+        while True:
+            left_ms = int(max(deadline - time.monotonic(), 0.0) * 1e3)
+            try:
+                frames = self._pipeline.wait_for_frames(max(left_ms, 1))
+            except RuntimeError as exc:
+                raise LocoHarvError(
+                    f"RealSense: no colour + depth pair within {self.config.timeout_s} s"
+                ) from exc
+            color = frames.first_or_default(rs.stream.color)
+            depth = frames.first_or_default(rs.stream.depth)
+            if color and depth:
+                skew_ms = abs(color.get_timestamp() - depth.get_timestamp())
+                if skew_ms <= self._max_skew_ms:
+                    break
+                log.debug("RealSense: skipping a frameset %.1f ms apart", skew_ms)
+            if time.monotonic() >= deadline:
+                raise LocoHarvError(
+                    f"RealSense: no colour + depth pair within {self.config.timeout_s} s"
+                )
         rgb = np.asanyarray(color.get_data()).copy()
         units = depth.as_depth_frame().get_units()
         z = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(units)
@@ -235,9 +254,12 @@ def write_bag(frames: Iterable[Any], path: str | Path, fps: int = 30) -> int:
     recorder = rs.recorder(str(path), device)
     depth_sensor.open(depth_profile)
     color_sensor.open(color_profile)
-    sink = rs.syncer()
-    depth_sensor.start(sink)
-    color_sensor.start(sink)
+    # One queue per sensor: each frame is waited for as it leaves its sensor (and so has
+    # passed the recorder) before the next is pushed.
+    queues = {id(depth_sensor): rs.frame_queue(len(frames) + 1),
+              id(color_sensor): rs.frame_queue(len(frames) + 1)}  # fmt: skip
+    depth_sensor.start(queues[id(depth_sensor)])
+    color_sensor.start(queues[id(color_sensor)])
     keep = []  # the SDK reads the pixel buffers after on_video_frame returns
     for i, f in enumerate(frames):
         z = np.round(np.asarray(f.depth, dtype=np.float64) / BAG_DEPTH_UNITS_M)
@@ -258,7 +280,9 @@ def write_bag(frames: Iterable[Any], path: str | Path, fps: int = 30) -> int:
             vf.profile = profile.as_video_stream_profile()
             keep.append(pixels)
             sensor.on_video_frame(vf)
-        sink.wait_for_frames(2000)
+            ok, out = queues[id(sensor)].try_wait_for_frame(5000)
+            if not ok or out.get_frame_number() != i:
+                raise LocoHarvError(f"write_bag: frame {i} did not reach the recorder")
     for sensor in (depth_sensor, color_sensor):
         sensor.stop()
         sensor.close()
