@@ -224,6 +224,58 @@ def test_a_box_at_the_hand_is_detected_and_a_margin_keeps_clear(
     assert not ready_checker(_with_box_at(box_center, 0.01), margin_m=0.03).is_valid(q)
 
 
+def test_an_arm_plans_past_a_contact_it_cannot_change(robot_model: mujoco.MjModel) -> None:
+    """A box touching the (stationary) left arm blocks the whole state, but not the right
+    arm's motion: ``arm_validity`` and ``check_motion`` count only what the arm moves."""
+    q = {"left_arm": dac.LEFT_ARM.folded, "right_arm": dac.RIGHT_ARM.folded}
+    checker = ready_checker(robot_model)
+    checker.is_valid(q)
+    m, d = checker.model, checker.data
+    jaw = d.xpos[m.body("left_jaw").id].copy()
+    checker = ready_checker(_with_box_at(jaw, 0.01))
+    assert not checker.is_valid(q)
+    assert not checker.is_valid({"right_arm": dac.RIGHT_ARM.folded})
+    assert checker.is_valid({"right_arm": dac.RIGHT_ARM.folded}, moving_only=True)
+    assert checker.explain({"right_arm": dac.RIGHT_ARM.folded}, moving_only=True) == ""
+    assert checker.arm_validity("right_arm")(np.asarray(dac.RIGHT_ARM.folded))
+    q_right = np.asarray(dac.RIGHT_ARM.folded) + np.array([0.2, 0.1, 0.0])
+    assert checker.check_motion("right_arm", dac.RIGHT_ARM.folded, q_right, include_start=True)
+    # The arm that touches it still sees it, and so does the Spot arm that carries both.
+    assert not checker.arm_validity("left_arm")(np.asarray(dac.LEFT_ARM.folded))
+    assert "obstacle" in checker.explain({"left_arm": dac.LEFT_ARM.folded}, moving_only=True)
+    assert not checker.arm_validity("spot_arm")(np.asarray(sc.ARM_READY_Q))
+
+
+def test_a_compliant_obstacle_may_be_pushed_up_to_its_depth(
+    robot_model: mujoco.MjModel,
+) -> None:
+    q = {"left_arm": dac.LEFT_ARM.folded, "right_arm": dac.RIGHT_ARM.folded}
+    top = _highest_point(ready_checker(robot_model), q)
+    hand = site_position(ready_checker(robot_model), "hand", q)
+    # A small box lowered onto the wrist until it sinks in by a few millimetres.
+    for dz in np.arange(0.0, 0.1, 0.002):
+        checker = ready_checker(_with_box_at(np.array([hand[0], hand[1], top + 0.01 - dz]), 0.01))
+        if not checker.is_valid(q):
+            break
+    m, d = checker.model, checker.data
+    box = m.body("obstacle").id
+    depth = max(-d.contact.dist[i] for i in range(d.ncon)
+                if box in (m.geom_bodyid[d.contact.geom[i][0]],
+                           m.geom_bodyid[d.contact.geom[i][1]]))  # fmt: skip
+    assert 0.0 < depth < 0.01
+    checker.set_compliant(["obstacle"], depth + 1e-3)
+    assert checker.compliant == ("obstacle",)
+    assert checker.is_valid(q)  # no clearance is kept from what gives way
+    checker.set_compliant(["obstacle"], depth - 1e-3)
+    assert not checker.is_valid(q)
+    checker.set_compliant((), 0.0)
+    assert not checker.is_valid(q) and checker.compliant == ()
+    with pytest.raises(UnknownNameError):
+        checker.set_compliant(["no_such_body"], 0.01)
+    with pytest.raises(ValueError, match="push_m"):
+        checker.set_compliant(["obstacle"], -0.01)
+
+
 def _highest_point(checker: CollisionChecker, q: dict) -> float:
     """Top of the wrist, mount and camera geoms near the hand [m] (bounding spheres)."""
     checker.is_valid(q)

@@ -18,7 +18,8 @@ import mujoco
 import numpy as np
 from PIL import Image
 
-from locoharv.planning.planner import FruitBodies, TriManualPlanner
+from locoharv.experiments.trial import fruit_bodies
+from locoharv.planning.planner import TriManualPlanner
 from locoharv.planning.sequence import FruitTarget, HarvestPlan
 from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot.arms import arm_chain, arm_joints
@@ -116,7 +117,7 @@ def run_plan(scene: str, seed: int, out: Path, fruit: int = 0) -> PlanReport:
     handle = world.fruits[fruit]
     target = FruitTarget(R_WM.T @ (c_W - p_WM), R_WM.T @ a_W, handle.length_m)
     q_small = {arm: sim.joint_positions(arm) for arm in ("left_arm", "right_arm")}
-    plan = planner.plan_harvest(target, FruitBodies(handle.body, handle.peduncle_bodies), q_small)
+    plan = planner.plan_harvest(target, fruit_bodies(world, handle), q_small)
 
     files: list[Path] = []
     traj_dir = out / "trajectories"

@@ -337,6 +337,7 @@ class CollisionChecker:
         if arms is None:
             arms = {a: js for a, js in ARMS.items() if set(js) <= joint_names}
         self._arm_adr: dict[str, NDArray[np.intp]] = {}
+        self._arm_moves: dict[str, NDArray[np.bool_]] = {}
         self._arm_limits: dict[str, FloatArray] = {}
         for arm, names in arms.items():
             missing = [j for j in names if j not in joint_names]
@@ -345,6 +346,11 @@ class CollisionChecker:
             ids = [m.joint(j).id for j in names]
             self._arm_adr[arm] = np.array([m.jnt_qposadr[j] for j in ids], dtype=np.intp)
             self._arm_limits[arm] = np.array(m.jnt_range[ids], dtype=float)
+            # What the arm moves: the subtrees of its joints' bodies.
+            moved = np.zeros(m.nbody, dtype=bool)
+            for j in ids:
+                moved |= _subtree_mask(m, int(m.jnt_bodyid[j]))
+            self._arm_moves[arm] = moved
 
         # Margins: MuJoCo reports a pair when its distance is below the larger geom margin.
         self._contype0 = m.geom_contype.copy()
@@ -361,6 +367,9 @@ class CollisionChecker:
 
         self._qpos = m.qpos0.copy()
         self.data.qpos[:] = self._qpos
+        # Bodies that give way (hanging fruit, stems): contacts count beyond a push depth.
+        self._compliant = np.zeros(m.nbody, dtype=bool)
+        self._push_m = 0.0
         self._acm = AllowedCollisions()
         self.set_acm(AllowedCollisions.default(m) if acm is None else acm)
         self._occupancy: OccupancyQuery | None = None
@@ -409,6 +418,31 @@ class CollisionChecker:
         self._relevant = relevant
         self._acm = acm
         _log.debug("ACM with %d allowed pairs over %d bodies", len(acm.pairs), nb)
+
+    @property
+    def compliant(self) -> tuple[str, ...]:
+        """Bodies that give way (see :meth:`set_compliant`)."""
+        return tuple(self._body_names[i] for i in np.flatnonzero(self._compliant))
+
+    def set_compliant(self, bodies: Iterable[str], push_m: float) -> None:
+        """Treat ``bodies`` as obstacles that give way: a contact with one of them is a
+        collision only when deeper than ``push_m`` [m] (no clearance kept). For what hangs
+        free, such as a neighbouring fruit on its stem, which the arms may push aside but not
+        sweep through. An empty ``bodies`` restores rigid obstacles everywhere.
+
+        Raises:
+            UnknownNameError: a body the model does not have.
+            ValueError: ``push_m`` negative.
+        """
+        if not push_m >= 0:
+            raise ValueError(f"push_m must be >= 0, got {push_m}")
+        mask = np.zeros(self.model.nbody, dtype=bool)
+        for name in bodies:
+            if name not in self._body_id:
+                raise UnknownNameError("body", name, self._body_names)
+            mask[self._body_id[name]] = True
+        self._compliant = mask
+        self._push_m = float(push_m)
 
     @property
     def occupancy(self) -> OccupancyQuery | None:
@@ -544,14 +578,30 @@ class CollisionChecker:
                 d.qpos[adr] = self._qpos[adr]
         self.checks += 1
 
-    def _colliding_contacts(self) -> NDArray[np.intp]:
-        """Indices of the contacts in ``data`` that are collisions."""
+    def _moved_mask(
+        self, q_by_arm: Mapping[str, ArrayLike] | None, moving_only: bool
+    ) -> NDArray[np.bool_] | None:
+        """Bodies the overridden arms move, or None (every body counts)."""
+        if not moving_only or not q_by_arm:
+            return None
+        moved = np.zeros(self.model.nbody, dtype=bool)
+        for arm in q_by_arm:
+            moved |= self._arm_moves[arm]
+        return moved
+
+    def _colliding_contacts(self, moved: NDArray[np.bool_] | None = None) -> NDArray[np.intp]:
+        """Indices of the contacts in ``data`` that are collisions (with ``moved``: only
+        those with a moved body)."""
         d = self.data
         if d.ncon == 0:
             return np.zeros(0, dtype=np.intp)
         geom = d.contact.geom
         body = self._geom_body[geom]
-        bad = self._relevant[body[:, 0], body[:, 1]] & (d.contact.dist < self.margin_m)
+        soft = self._compliant[body[:, 0]] | self._compliant[body[:, 1]]
+        limit = np.where(soft, -self._push_m, self.margin_m)
+        bad = self._relevant[body[:, 0], body[:, 1]] & (d.contact.dist < limit)
+        if moved is not None:
+            bad &= moved[body[:, 0]] | moved[body[:, 1]]
         return np.flatnonzero(bad)
 
     def _probe_world(self) -> FloatArray:
@@ -560,12 +610,15 @@ class CollisionChecker:
         R = d.xmat[self._probe_body].reshape(-1, 3, 3)
         return np.einsum("nij,nj->ni", R, self._probes) + d.xpos[self._probe_body]
 
-    def _occupied_probes(self) -> NDArray[np.bool_]:
+    def _occupied_probes(self, moved: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
         if self._occupancy is None or len(self._probes) == 0:
             return np.zeros(0, dtype=bool)
-        return np.asarray(self._occupancy.occupied(self._probe_world()), dtype=bool)
+        hits = np.asarray(self._occupancy.occupied(self._probe_world()), dtype=bool)
+        return hits if moved is None else hits & moved[self._probe_body]
 
-    def is_valid(self, q_by_arm: Mapping[str, ArrayLike] | None = None) -> bool:
+    def is_valid(
+        self, q_by_arm: Mapping[str, ArrayLike] | None = None, moving_only: bool = False
+    ) -> bool:
         """Whether the current state, with ``q_by_arm`` overriding some arms, is collision-free.
 
         Self-collision among Spot's body, the Spot arm and both small arms; the robot against
@@ -574,20 +627,25 @@ class CollisionChecker:
         Args:
             q_by_arm: joint values [rad] by arm name (``spot_arm``, ``left_arm``, ``right_arm``);
                 arms not given keep their current state.
+            moving_only: count only collisions of a body that the arms in ``q_by_arm`` move.
+                A contact between two bodies none of them moves is there whatever they do
+                (e.g. the closed pincher touching a second stem while the right arm plans),
+                so it must not make every configuration of the moving arm invalid.
         """
         self._evaluate(q_by_arm)
         d = self.data
-        if d.ncon and self._colliding_contacts().size:
+        moved = self._moved_mask(q_by_arm, moving_only)
+        if d.ncon and self._colliding_contacts(moved).size:
             return False
-        return self._occupancy is None or not self._occupied_probes().any()
+        return self._occupancy is None or not self._occupied_probes(moved).any()
 
     def arm_validity(self, arm: str) -> Callable[[np.ndarray], bool]:
         """``is_valid(q)`` for ``arm``'s joints [rad], every other joint at the current state
-        (for ``solve_ik`` and OMPL)."""
+        (for ``solve_ik`` and OMPL); only collisions of the bodies ``arm`` moves count."""
         self._adr(arm)  # fail now on an unknown arm, not at the first check
 
         def is_valid(q: np.ndarray) -> bool:
-            return self.is_valid({arm: q})
+            return self.is_valid({arm: q}, moving_only=True)
 
         return is_valid
 
@@ -630,9 +688,11 @@ class CollisionChecker:
         qa, qb = self._arm_q(arm, q_a), self._arm_q(arm, q_b)
         delta = qb - qa
         n = max(1, math.ceil(float(np.max(np.abs(delta))) / max_step_rad - 1e-9))
-        if include_start and not self.is_valid({arm: qa}):
+        if include_start and not self.is_valid({arm: qa}, moving_only=True):
             return False
-        return all(self.is_valid({arm: qa + (k / n) * delta}) for k in _coarse_to_fine(n))
+        return all(
+            self.is_valid({arm: qa + (k / n) * delta}, moving_only=True) for k in _coarse_to_fine(n)
+        )
 
     def contacts(self, q_by_arm: Mapping[str, ArrayLike] | None = None) -> list[tuple[str, str]]:
         """Colliding body pairs (robot body first), in contact order, without repeats; an
@@ -646,11 +706,14 @@ class CollisionChecker:
         found = self.contacts(q_by_arm)
         return found[0] if found else None
 
-    def explain(self, q_by_arm: Mapping[str, ArrayLike] | None = None) -> str:
+    def explain(
+        self, q_by_arm: Mapping[str, ArrayLike] | None = None, moving_only: bool = False
+    ) -> str:
         """A message naming every collision, e.g. ``"left_arm_link3 (left_arm_link3_geom) hits
-        tree0 (tree0_branch2) by 12.0 mm"``; empty when valid."""
+        tree0 (tree0_branch2) by 12.0 mm"``; empty when valid (``moving_only`` as in
+        :meth:`is_valid`)."""
         parts = []
-        for body1, body2, geom1, geom2, depth in self._details(q_by_arm):
+        for body1, body2, geom1, geom2, depth in self._details(q_by_arm, moving_only):
             if body2 == OCCUPANCY_NAME:
                 parts.append(f"{body1} hits an occupied voxel")
             else:
@@ -664,13 +727,14 @@ class CollisionChecker:
             raise CollisionError([(c[0], c[1]) for c in details], self.explain(q_by_arm))
 
     def _details(
-        self, q_by_arm: Mapping[str, ArrayLike] | None
+        self, q_by_arm: Mapping[str, ArrayLike] | None, moving_only: bool = False
     ) -> list[tuple[str, str, str, str, float]]:
         self._evaluate(q_by_arm)
         m, d = self.model, self.data
         out: list[tuple[str, str, str, str, float]] = []
         seen: set[tuple[str, str]] = set()
-        idx = self._colliding_contacts()
+        moved = self._moved_mask(q_by_arm, moving_only)
+        idx = self._colliding_contacts(moved)
         if idx.size:
             geoms = d.contact.geom[idx]
             dists = d.contact.dist[idx]
@@ -683,7 +747,7 @@ class CollisionChecker:
                     continue
                 seen.add((b1, b2))
                 out.append((b1, b2, m.geom(g1).name, m.geom(g2).name, float(-dist)))
-        hits = self._occupied_probes()
+        hits = self._occupied_probes(moved)
         for b in dict.fromkeys(self._probe_body[hits].tolist()):
             out.append((self._body_names[b], OCCUPANCY_NAME, "", "", math.nan))
         return out

@@ -56,10 +56,18 @@ IsValid = Callable[[NDArray[np.float64]], bool]
 
 @dataclass(frozen=True)
 class FruitBodies:
-    """Names of the target fruit's bodies in the model, for the grasp's allowed contacts."""
+    """Names of the target fruit's bodies in the model, for the grasp's allowed contacts.
+
+    Attributes:
+        fruit: the target fruit's body ("" when the model has none, e.g. on hardware).
+        peduncle: its stem's bodies.
+        neighbours: the other fruit's bodies and stems. They hang free and give way, so the
+            planner lets the arms push them by up to ``PlannerConfig.neighbour_push_m``.
+    """
 
     fruit: str
     peduncle: tuple[str, ...]
+    neighbours: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -76,12 +84,18 @@ class PlannerConfig:
             at least this clear, comes at most δ / 2 closer in between, and at 0.5° per joint
             the pincher moves under 8 mm (without a clearance, re-checks at 0.25° found its pads
             grazing the stem by 0.2 mm between two 1° checks).
+        neighbour_push_m: how deep an arm may press into a neighbouring fruit or stem
+            (``FruitBodies.neighbours``) [m]. A 0.2 kg avocado on a 7 cm stem hangs as a
+            pendulum: pushing it 2 cm aside takes m·g·(2/7) ≈ 0.6 N, far below what the small
+            arms' servos give, while sweeping through it would not be a push. The twin
+            simulates the push (and any damage to the neighbour's stem).
     """
 
     nbv: NbvConfig = field(default_factory=NbvConfig)
     paths: PathConfig = field(default_factory=PathConfig)
     sequence: SequenceConfig = field(default_factory=SequenceConfig)
     clearance_m: float = 0.004
+    neighbour_push_m: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -142,6 +156,25 @@ class TriManualPlanner:
         """
         t0 = time.perf_counter()
         self.checker.set_acm(self._base_acm)
+        neighbours = fruit_bodies.neighbours if fruit_bodies is not None else ()
+        self.checker.set_compliant(neighbours, self.config.neighbour_push_m)
+        try:
+            return self._plan_view(
+                fruit_B, X_WB, q_spot, fruit_axis_B, fruit_bodies, fruit_length_m, t0
+            )
+        finally:
+            self.checker.set_compliant((), 0.0)
+
+    def _plan_view(
+        self,
+        fruit_B: ArrayLike,
+        X_WB: ArrayLike,
+        q_spot: ArrayLike,
+        fruit_axis_B: ArrayLike | None,
+        fruit_bodies: FruitBodies | None,
+        fruit_length_m: float | None,
+        t0: float,
+    ) -> ViewPlan:
         spot_ok = self.checker.arm_validity("spot_arm")
         problem = build_nbv(fruit_B, X_WB, q_spot, self.config.nbv, fruit_axis_B)
         occ = self.checker.occupancy
@@ -259,6 +292,7 @@ class TriManualPlanner:
         saved = self.checker.qpos
         if any(s.name in ("right_pre_encircle", "right_encircle") for s in sequence):
             self.checker.set_joints({f: dac.CAGE_CLOSE_RANGE_RAD[0] for f in fingers})
+        self.checker.set_compliant(fruit_bodies.neighbours, self.config.neighbour_push_m)
         try:
             return plan_harvest(
                 fruit,
@@ -270,6 +304,7 @@ class TriManualPlanner:
             )
         finally:
             self.checker.set_acm(self._base_acm)
+            self.checker.set_compliant((), 0.0)
             m = self.checker.model
             self.checker.set_joints(
                 {f: float(saved[m.jnt_qposadr[m.joint(f).id]]) for f in fingers}
