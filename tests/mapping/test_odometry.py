@@ -19,6 +19,7 @@ from locoharv.mapping import (
     lidar_mount_pose,
 )
 from locoharv.mapping.odometry import ground_mask
+from locoharv.sim.leg_odometry import LegOdometry
 
 SCAN_PERIOD_S = 0.1  # the LiDAR's 10 Hz
 DRIVE_S = 8.0
@@ -128,6 +129,56 @@ def test_degenerate_scan_predicts_at_constant_velocity(
     odom.update(drive.points[11], drive.times[11])
     ate = absolute_trajectory_error(odom.sensor_trajectory, drive.X_W_sensor[:12])
     assert ate["max_m"] < 0.10
+
+
+def _with_prior(drive: Drive, keep: list[int], seed: int = 3) -> LidarOdometry:
+    legs = LegOdometry(drive.X_W_body[0], 0.02, 1.0, np.random.default_rng(seed))
+    odom = LidarOdometry()
+    for i in keep:
+        odom.update(drive.points[i], drive.times[i], legs.update(drive.X_W_body[i]))
+    return odom
+
+
+def test_leg_odometry_prior_keeps_icp_from_jumping(drive: Drive) -> None:
+    """Measured (docs/mapping.md): RMSE 0.041 m, max 0.067 m with a 2 % / 1°/m leg odometry as
+    the prior, against 0.091 / 0.246 m at constant velocity and 0.11 / 0.18 m for the leg
+    odometry alone."""
+    every = list(range(len(drive.times)))
+    ate = absolute_trajectory_error(_with_prior(drive, every).sensor_trajectory, drive.X_W_sensor)
+    assert ate["rmse_m"] < 0.06 and ate["max_m"] < 0.10, ate
+    # Better than the prior alone: the LiDAR takes out the legs' drift.
+    legs = LegOdometry(drive.X_W_body[0], 0.02, 1.0, np.random.default_rng(3))
+    alone = np.array([legs.update(X) for X in drive.X_W_body])
+    assert ate["rmse_m"] < absolute_trajectory_error(alone, drive.X_W_body)["rmse_m"]
+
+
+def test_a_second_without_scans_is_bridged(drive: Drive) -> None:
+    """Scans come when the mission asks for them; a 1 s gap (scans 20-29 missing) mid-turn."""
+    keep = [i for i in range(len(drive.times)) if not 20 <= i < 30]
+    ate = absolute_trajectory_error(
+        _with_prior(drive, keep).sensor_trajectory, drive.X_W_sensor[keep]
+    )
+    assert ate["max_m"] < 0.10, ate
+    # At constant velocity the last 0.1 s motion is scaled to the gap (measured 0.31 m RMSE;
+    # unscaled, 0.46 m).
+    odom = LidarOdometry()
+    for i in keep:
+        odom.update(drive.points[i], drive.times[i])
+    cv = absolute_trajectory_error(odom.sensor_trajectory, drive.X_W_sensor[keep])
+    assert cv["rmse_m"] < 0.40, cv
+
+
+def test_degenerate_scan_takes_the_odometry_step(drive: Drive) -> None:
+    legs = LegOdometry(drive.X_W_body[0], 0.0, 0.0, np.random.default_rng(0))
+    odom = LidarOdometry()
+    for i in range(10):
+        odom.update(drive.points[i], drive.times[i], legs.update(drive.X_W_body[i]))
+    X_last = odom.X_map_body
+    X_pred_body = odom.update(
+        np.empty((0, 3)), drive.times[10], legs.update(drive.X_W_body[10])
+    ) @ np.linalg.inv(lidar_mount_pose())
+    step = np.linalg.inv(drive.X_W_body[9]) @ drive.X_W_body[10]
+    np.testing.assert_allclose(X_pred_body, X_last @ step, atol=1e-9)
 
 
 def test_empty_first_scan_does_not_crash() -> None:

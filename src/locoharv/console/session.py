@@ -76,6 +76,7 @@ from locoharv.planning.sequence import FruitTarget, HarvestPlan, Step
 from locoharv.robot.arms import arm_chain
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import fruit_center_and_axis
+from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import World, build_world
@@ -503,6 +504,13 @@ class ConsoleSession:
         sim.step(c.settle_s)
         X_WB0 = sim.body_pose("body")
         self.odometry = LidarOdometry(X_map_body0=X_WB0)
+        base = sim.world.scene.robot
+        self.legs = LegOdometry(
+            X_WB0,
+            base.odometry_drift_fraction,
+            base.odometry_yaw_drift_deg_per_m,
+            np.random.default_rng(np.random.SeedSequence([c.seed, 6, 2])),
+        )
         h = c.occupancy_half_extent_m
         origin = (X_WB0[0, 3] - h, X_WB0[1, 3] - h, X_WB0[2, 3] - 1.0)
         self.occupancy = VoxelOccupancy(c.occupancy_resolution_m, origin, (2 * h, 2 * h, 4.0))
@@ -529,7 +537,9 @@ class ConsoleSession:
         now = self.robot.time()
         if now > self._last_scan_time:
             scan = self.robot.lidar_scan()
-            self.odometry.update(scan.points, scan.time)
+            self.odometry.update(
+                scan.points, scan.time, self.legs.update(self.sim.body_pose("body"))
+            )
             self._last_scan_time = now
             if now - self._last_map_time >= self.config.map_period_s:
                 X = self.odometry.X_map_sensor

@@ -40,7 +40,7 @@ from locoharv.errors import UnknownNameError
 from locoharv.experiments.eval_perception import OracleDetector
 from locoharv.mapping.odometry import LidarOdometry
 from locoharv.mission.locator import CameraLocator, FruitEstimate, FruitLocator
-from locoharv.mission.operator import ScriptedOperator, TargetHint
+from locoharv.mission.operator import ScriptedOperator, TargetHint, standoff_goal
 from locoharv.mission.outcomes import Outcome
 from locoharv.mission.robot import Robot
 from locoharv.mission.state_machine import (
@@ -56,6 +56,7 @@ from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import ARMS, arm_chain, arm_joints
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import FruitHandle, FruitState, fruit_center_and_axis
+from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.mocap import MotionCapture
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
@@ -451,21 +452,38 @@ def fruit_associator(world: World, sim: Simulator) -> Any:
             d = float(np.linalg.norm(c - center_W))
             if d < best_d:
                 best, best_d = handle, d
-        return None if best is None else FruitBodies(best.body, best.peduncle_bodies)
+        return None if best is None else fruit_bodies(world, best)
 
     return associate
 
 
-def _lidar_localization(robot: SimRobot, X_map_body0: NDArray[np.float64]) -> Any:
-    """Base pose from KISS-ICP over the robot's LiDAR, the map frame at the start pose."""
+def fruit_bodies(world: World, target: FruitHandle) -> FruitBodies:
+    """The target's bodies for the planner, every other fruit and stem as a neighbour."""
+    others = [h for h in world.fruits if h is not target]
+    neighbours = tuple(b for h in others for b in (h.body, *h.peduncle_bodies))
+    return FruitBodies(target.body, target.peduncle_bodies, neighbours)
+
+
+def _lidar_localization(
+    robot: SimRobot, X_map_body0: NDArray[np.float64], rng: np.random.Generator
+) -> Any:
+    """Base pose from KISS-ICP over the robot's LiDAR, the map frame at the start pose, with
+    the twin's drifting leg odometry as the motion prior."""
     odometry = LidarOdometry(X_map_body0=X_map_body0)
+    base = robot.sim.world.scene.robot
+    legs = LegOdometry(
+        robot.sim.body_pose("body"),
+        base.odometry_drift_fraction,
+        base.odometry_yaw_drift_deg_per_m,
+        rng,
+    )
     last = {"time": -math.inf}
 
     def localization() -> NDArray[np.float64]:
         now = robot.time()
         if now > last["time"]:
             scan = robot.lidar_scan()
-            odometry.update(scan.points, scan.time)
+            odometry.update(scan.points, scan.time, legs.update(robot.sim.body_pose("body")))
             last["time"] = now
         return odometry.X_map_body
 
@@ -509,7 +527,7 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     """
     wall0 = time.perf_counter()
     world_seed, sequence = trial_seeds(seed, trial)
-    robot_seq, mocap_seq, operator_seq = sequence.spawn(3)
+    robot_seq, mocap_seq, operator_seq, odometry_seq = sequence.spawn(4)
     scene = load_scene(config.scene, dict(config.overrides) if config.overrides else None)
     world = build_world(scene, world_seed)
     if not world.fruits:
@@ -527,7 +545,9 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         locator = MocapLocator(sim, np.random.default_rng(mocap_seq))
     else:
         locator = _camera_locator(config, setup_log)
-    localization = _lidar_localization(robot, sim.body_pose("body"))
+    localization = _lidar_localization(
+        robot, sim.body_pose("body"), np.random.default_rng(odometry_seq)
+    )
     operator = ScriptedOperator(
         localization,
         rng=np.random.default_rng(operator_seq),
@@ -546,8 +566,14 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         centre, _ = fruit_center_and_axis(sim.data, target)
         hint = TargetHint(centre, config.standoff_m, f"fruit {target_index}")
         height_B = float(centre[2] - sim.body_pose("body")[2, 3])
-        # Self-collision of the survey pose (the base is still at its start, clear of trees).
-        planner.set_state(sim.data.qpos, sim.data.mocap_pos, sim.data.mocap_quat)
+        # The survey pose is checked with the base where the operator will stand it (a fruit
+        # beside the trunk puts the trunk or a branch in the way of some poses).
+        gx, gy, yaw = standoff_goal(world.robot_start[:2], centre, config.standoff_m)
+        mocap_pos, mocap_quat = sim.data.mocap_pos.copy(), sim.data.mocap_quat.copy()
+        base = int(world.model.body("body").mocapid[0])
+        mocap_pos[base, :2] = gx, gy
+        mocap_quat[base] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        planner.set_state(sim.data.qpos, mocap_pos, mocap_quat)
         valid = planner.checker.arm_validity("spot_arm")
         survey = survey_pose(np.array([config.standoff_m, 0.0, height_B]), valid)
         mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))

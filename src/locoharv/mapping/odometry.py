@@ -89,6 +89,15 @@ class OdometryConfig:
         min_points: scans with fewer returns left for registration are degenerate
             (constant-velocity prediction instead of registration).
         map_voxel_size_m: voxel size of the display point-cloud map [m]; 0 disables the map.
+        max_correction_m, max_correction_fraction: with an odometry prior, how far ICP may
+            move a scan's pose away from the prediction: ``max_correction_m`` [m] plus
+            ``max_correction_fraction`` of the predicted step. Leg odometry is off by about
+            2 % of the distance walked (:mod:`locoharv.sim.leg_odometry`), a millimetre a
+            scan at walking speed, whereas ICP locking onto the ground rings or onto
+            wind-blown leaves is off by centimetres at once (docs/mapping.md): the bound lets
+            the LiDAR take out the drift and not take in those jumps.
+        max_correction_rad, max_correction_rad_per_m: the same for the rotation [rad],
+            [rad per metre of the predicted step].
     """
 
     max_range_m: float = 30.0
@@ -108,6 +117,10 @@ class OdometryConfig:
     ground_max_z_m: float = _GROUND_MAX_Z_M
     min_points: int = 50
     map_voxel_size_m: float = 0.1
+    max_correction_m: float = 0.0005
+    max_correction_fraction: float = 0.05
+    max_correction_rad: float = math.radians(0.05)
+    max_correction_rad_per_m: float = math.radians(2.0)
 
     def __post_init__(self) -> None:
         for name in (
@@ -184,6 +197,27 @@ def _scale_motion(delta: NDArray[np.float64], factor: float) -> NDArray[np.float
         Rotation.from_matrix(delta[:3, :3]).as_rotvec() * factor
     ).as_matrix()
     out[:3, 3] = delta[:3, 3] * factor
+    return out
+
+
+def _orthonormal(X: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``X`` with its rotation re-orthonormalised (Sophus, inside KISS-ICP, checks it)."""
+    out = X.copy()
+    out[:3, :3] = Rotation.from_matrix(X[:3, :3]).as_matrix()
+    return out
+
+
+def _clamp_motion(delta: NDArray[np.float64], max_m: float, max_rad: float) -> NDArray[np.float64]:
+    """``delta`` with its translation shortened to ``max_m`` and its rotation angle to
+    ``max_rad`` (directions kept)."""
+    out = delta.copy()
+    t = float(np.linalg.norm(delta[:3, 3]))
+    if t > max_m:
+        out[:3, 3] *= max_m / t
+    rotvec = Rotation.from_matrix(delta[:3, :3]).as_rotvec()
+    angle = float(np.linalg.norm(rotvec))
+    if angle > max_rad:
+        out[:3, :3] = Rotation.from_rotvec(rotvec * (max_rad / angle)).as_matrix()
     return out
 
 
@@ -305,6 +339,8 @@ class LidarOdometry:
         self._poses: list[NDArray[np.float64]] = []  # X_map_sensor per update
         self._last_dt: float | None = None  # time between the last two registered scans [s]
         self._last_time: float | None = None
+        self._last_odom: NDArray[np.float64] | None = None
+        self._has_prior = False
         self.degenerate_scans = 0
 
     # ------------------------------------------------------------------ results
@@ -334,12 +370,21 @@ class LidarOdometry:
         return self.sensor_trajectory @ self._X_sensor_body
 
     # ------------------------------------------------------------------- update
-    def update(self, points_sensor: ArrayLike, time: float) -> NDArray[np.float64]:
+    def update(
+        self, points_sensor: ArrayLike, time: float, X_odom_body: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """Register one scan and return the new sensor pose.
+
+        ICP starts from a prediction of the motion since the last scan: the robot's own
+        odometry when ``X_odom_body`` is given (Spot's leg odometry), otherwise the last
+        inter-scan motion scaled to the elapsed time (constant velocity). A scan with too few
+        returns takes the prediction as it is.
 
         Args:
             points_sensor: returns in the sensor frame, (N, 3) [m] (N may be 0).
             time: acquisition time of the scan [s]; strictly increasing.
+            X_odom_body: the base pose in the robot's odometry frame at ``time``, (4, 4) [m];
+                only its change from the previous update is used.
 
         Returns:
             X_map_sensor, (4, 4) [m].
@@ -363,32 +408,73 @@ class LidarOdometry:
             reg = pts[~ground_mask(pts, c.ground_cell_m, c.ground_tolerance_m, c.ground_max_z_m)]
         kiss = self._kiss
         dt = None if self._last_time is None else time - self._last_time
+        # The predicted motion since the last scan (KISS-ICP's initial guess is
+        # last_pose · last_delta).
+        odom = None if X_odom_body is None else np.asarray(X_odom_body, dtype=float)
+        if odom is not None and self._last_odom is not None:
+            delta_body = _invert(self._last_odom) @ odom
+            kiss.last_delta = _orthonormal(self._X_sensor_body @ delta_body @ self.X_body_sensor)
+        elif dt is not None and self._last_dt:
+            # Constant velocity: the last inter-scan motion, scaled to the elapsed time (the
+            # scans come when the caller asks, not always 0.1 s apart).
+            ratio = dt / self._last_dt
+            if abs(ratio - 1.0) > 1e-6:
+                kiss.last_delta = _scale_motion(kiss.last_delta, ratio)
+        self._has_prior = odom is not None and self._last_odom is not None
+        if odom is not None:
+            self._last_odom = odom
         if len(reg) < c.min_points:
             self.degenerate_scans += 1
             logger.warning(
                 "LiDAR scan at t=%.3f s has %d returns to register (< %d; range %.1f-%.1f m, "
-                "ground removed): "
-                "not registered, pose predicted at constant velocity",
+                "ground removed): not registered, pose predicted from %s",
                 time, len(reg), c.min_points, c.min_range_m, c.max_range_m,
+                "odometry" if odom is not None else "the last velocity",
             )  # fmt: skip
-            if dt is not None and self._last_dt:
-                # Constant velocity: the last inter-scan motion, scaled to the elapsed time.
-                step = _scale_motion(kiss.last_delta, dt / self._last_dt)
-                kiss.last_pose = kiss.last_pose @ step
+            kiss.last_pose = kiss.last_pose @ kiss.last_delta
         else:
-            # Stamps in [0, 1) over the revolution; only used when deskewing.
-            stamps = np.zeros(len(reg))
-            kiss.register_frame(reg, stamps)
-            if dt is not None:
-                self._last_dt = dt
+            self._register(reg, odom is not None and self._has_prior)
             if self.map is not None:
                 X = self.X_map_sensor
                 self.map.insert(pts @ X[:3, :3].T + X[:3, 3])
+        if dt is not None:
+            self._last_dt = dt
         self._last_time = time
         X_map_sensor = self.X_map_sensor
         self._times.append(float(time))
         self._poses.append(X_map_sensor)
         return X_map_sensor
+
+    def _register(self, points: NDArray[np.float64], clamp: bool) -> None:
+        """KISS-ICP's ``register_frame``, step by step, with the ICP's correction of an
+        odometry prior bounded (``OdometryConfig.max_correction_*``)."""
+        kiss = self._kiss
+        # Stamps in [0, 1) over the revolution; only used when deskewing.
+        frame = kiss.preprocessor.preprocess(points, np.zeros(len(points)), kiss.last_delta)
+        source, frame_downsample = kiss.voxelize(frame)
+        sigma = kiss.adaptive_threshold.get_threshold()
+        guess = kiss.last_pose @ kiss.last_delta
+        new_pose = kiss.registration.align_points_to_map(
+            points=source,
+            voxel_map=kiss.local_map,
+            initial_guess=guess,
+            max_correspondance_distance=3 * sigma,
+            kernel=sigma,
+        )
+        deviation = _invert(guess) @ new_pose
+        if clamp:
+            c = self.config
+            step = float(np.linalg.norm(kiss.last_delta[:3, 3]))
+            deviation = _clamp_motion(
+                deviation,
+                c.max_correction_m + c.max_correction_fraction * step,
+                c.max_correction_rad + c.max_correction_rad_per_m * step,
+            )
+            new_pose = _orthonormal(guess @ deviation)
+        kiss.adaptive_threshold.update_model_deviation(deviation)
+        kiss.local_map.update(frame_downsample, new_pose)
+        kiss.last_delta = _invert(kiss.last_pose) @ new_pose
+        kiss.last_pose = new_pose
 
     def heading(self) -> float:
         """Yaw of the base in the map frame [rad] (about the map's z axis)."""

@@ -136,6 +136,23 @@ def planar_pose(X: ArrayLike) -> tuple[float, float, float]:
     return float(X[0, 3]), float(X[1, 3]), math.atan2(float(X[1, 0]), float(X[0, 0]))
 
 
+def standoff_goal(
+    from_xy: ArrayLike, target_W: ArrayLike, standoff_m: float
+) -> tuple[float, float, float]:
+    """The stand-off pose (x [m], y [m], yaw [rad]) ``standoff_m`` from ``target_W``
+    horizontally, on the line towards ``from_xy``, facing the target (where the scripted
+    operator drives)."""
+    x, y = (float(v) for v in np.asarray(from_xy, dtype=float)[:2])
+    tx, ty = (float(v) for v in np.asarray(target_W, dtype=float)[:2])
+    dx, dy = x - tx, y - ty
+    distance = math.hypot(dx, dy)
+    if distance < 1e-6:
+        dx, dy, distance = -1.0, 0.0, 1.0
+    gx = tx + standoff_m * dx / distance
+    gy = ty + standoff_m * dy / distance
+    return gx, gy, math.atan2(ty - gy, tx - gx)
+
+
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -238,14 +255,7 @@ class ScriptedOperator:
         if target_hint is None:
             return
         x, y, _ = planar_pose(self.localization())
-        tx, ty = float(target_hint.position_W[0]), float(target_hint.position_W[1])
-        dx, dy = x - tx, y - ty
-        distance = math.hypot(dx, dy)
-        if distance < 1e-6:
-            dx, dy, distance = -1.0, 0.0, 1.0
-        gx = tx + target_hint.standoff_m * dx / distance
-        gy = ty + target_hint.standoff_m * dy / distance
-        yaw = math.atan2(ty - gy, tx - gx)
+        gx, gy, yaw = standoff_goal((x, y), target_hint.position_W, target_hint.standoff_m)
         logger.info(
             "operator: driving to (%.2f, %.2f, %.0f°), %.2f m from %s",
             gx, gy, math.degrees(yaw), target_hint.standoff_m, target_hint.label,

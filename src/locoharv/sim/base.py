@@ -36,6 +36,10 @@ class BaseConfig:
         sway_amplitude_m: amplitude of the vertical and lateral sway [m].
         sway_angle_deg: amplitude of the roll/pitch sway [deg].
         sway_frequency_hz: sway frequency [Hz].
+        odometry_drift_fraction: leg odometry's distance scale error and sideways drift, 1σ
+            as a fraction of the distance walked (:mod:`locoharv.sim.leg_odometry`; assumed).
+        odometry_yaw_drift_deg_per_m: leg odometry's heading drift, 1σ per metre walked
+            [deg/m] (assumed).
     """
 
     start_xy_m: tuple[float, float] = (0.0, 0.0)
@@ -47,6 +51,8 @@ class BaseConfig:
     sway_amplitude_m: float = 0.004
     sway_angle_deg: float = 0.4
     sway_frequency_hz: float = 0.7
+    odometry_drift_fraction: float = 0.02
+    odometry_yaw_drift_deg_per_m: float = 1.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -60,6 +66,8 @@ class BaseConfig:
                 raise ValueError(f"{name} must be positive")
         if self.sway_amplitude_m < 0 or self.sway_angle_deg < 0:
             raise ValueError("sway amplitudes must be >= 0")
+        if self.odometry_drift_fraction < 0 or self.odometry_yaw_drift_deg_per_m < 0:
+            raise ValueError("odometry drift must be >= 0")
 
 
 @dataclass(frozen=True)

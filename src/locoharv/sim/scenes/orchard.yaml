@@ -20,6 +20,10 @@ robot:
   sway_amplitude_m: 0.006
   sway_angle_deg: 0.6
   sway_frequency_hz: 0.8
+  # Leg odometry's drift (the LiDAR odometry's motion prior; sim/leg_odometry.py): assumed, of
+  # the order reported for legged kinematic-inertial odometry (1-5 % of the distance walked).
+  odometry_drift_fraction: 0.02
+  odometry_yaw_drift_deg_per_m: 1.0
 
 trees:
   count: 3
