@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from locoharv.errors import ConfigError, UnknownNameError
+from locoharv.robot.arms import ARMS
 from locoharv.sim.scene import available_scenes, load_scene, scene_path
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import build_world
@@ -144,3 +145,25 @@ def test_servo_speed_limits_hold_while_unfolding() -> None:
     assert peak <= 1.05 * SERVO.max_speed
     sim.step(1.0)
     np.testing.assert_allclose(sim.joint_positions("left_arm"), 0.0, atol=0.05)
+
+
+def test_a_timed_setpoint_moves_every_joint_in_step() -> None:
+    """MOVE_TIME_WRITE: with a move time every joint's setpoint ramps to arrive together (the
+    joint path stays straight), without one each runs at top speed (a staircase)."""
+    world = build_world(load_scene("lab"), 0)
+    progress = {}
+    for timed in (False, True):
+        sim = Simulator(world)
+        start = sim.joint_positions("left_arm").copy()
+        # One joint moves 2 rad (0.4 s at top speed), another 0.3 rad.
+        goal = start + np.array([-2.0, 0.3, 0.0, 0.0])
+        target = goal
+        sim.set_arm_target("left_arm", target, 1.0 if timed else None)
+        sim.step(0.2)
+        ctrl = sim.data.ctrl[[sim.model.actuator(j).id for j in ARMS["left_arm"]]]
+        progress[timed] = (ctrl - start) / np.where(target != start, target - start, 1.0)
+    moving = np.abs(goal - sim.joint_positions("left_arm")) > 0.05
+    # Timed: every moving joint's setpoint is a fifth of the way at a fifth of the time.
+    np.testing.assert_allclose(progress[True][moving], 0.2, atol=0.02)
+    # Untimed: the small moves are already done while the large one is still under way.
+    assert progress[False][moving].max() - progress[False][moving].min() > 0.2

@@ -87,7 +87,9 @@ class SimRobot:
         t0 = self.sim.time
         worst = 0.0
         for k, q in enumerate(samples.positions):
-            self.sim.set_arm_target(arm, q)
+            # Each setpoint is reached over one period: MOVE_TIME_WRITE on the LX-16A, and
+            # the interpolated joint trajectory Spot's arm follows.
+            self.sim.set_arm_target(arm, q, period)
             if k < len(samples.positions) - 1:
                 self.sim.step(period)
             worst = max(worst, float(np.abs(self.sim.joint_positions(arm) - q).max()))

@@ -70,6 +70,9 @@ class Simulator:
         self._act_ids = np.array([m.actuator(a.name).id for a in ROBOT_ACTUATORS])
         self._act_index = {a.name: k for k, a in enumerate(ROBOT_ACTUATORS)}
         self._speed = np.array([a.speed for a in ROBOT_ACTUATORS])
+        # The rate each setpoint ramps at now [rad/s or m/s]: the servo's top speed, or
+        # slower for a timed move (set_arm_target's move_time_s).
+        self._rate = self._speed.copy()
         self._target = np.zeros(len(ROBOT_ACTUATORS))
         self._qadr = np.array([m.joint(a.joint).qposadr[0] for a in ROBOT_ACTUATORS])
         self._spot_dofs = np.array([m.joint(n).dofadr[0] for n in sc.ARM_JOINT_NAMES])
@@ -125,14 +128,29 @@ class Simulator:
         return _pose(b.xpos, b.xmat)
 
     # -------------------------------------------------------------- commands
-    def set_arm_target(self, arm: str, q: ArrayLike) -> None:
-        """Joint position targets for ``arm`` [rad]; clipped to the joint limits."""
+    def set_arm_target(self, arm: str, q: ArrayLike, move_time_s: float | None = None) -> None:
+        """Joint position targets for ``arm`` [rad]; clipped to the joint limits.
+
+        Args:
+            arm: arm name.
+            q: the targets [rad].
+            move_time_s: reach them in this time [s], every joint ramping at the speed that
+                takes (at most its top speed), as the LX-16A's MOVE_TIME_WRITE does and the
+                hardware driver streams it; None: each joint at its top speed.
+        """
         names = arm_joints(arm)
         q = np.asarray(q, dtype=float)
         if q.shape != (len(names),):
             raise ValueError(f"{arm}: expected {len(names)} joint values, got shape {q.shape}")
         for name, value in zip(names, q):
             self._set_target(name, value)
+            k = self._act_index[name]
+            if move_time_s is None or move_time_s <= 0:
+                self._rate[k] = self._speed[k]
+            else:
+                ctrl = float(self.data.ctrl[self._act_ids[k]])
+                need = abs(self._target[k] - ctrl) / move_time_s
+                self._rate[k] = min(self._speed[k], need)
 
     def set_targets(self, targets: Mapping[str, float]) -> None:
         """Targets by actuator name: arm joints, ``left_pincher``, ``right_cage``,
@@ -162,6 +180,7 @@ class Simulator:
         k = self._act_index[actuator]
         lo, hi = self.model.actuator_ctrlrange[self._act_ids[k]]
         self._target[k] = float(np.clip(value, lo, hi))
+        self._rate[k] = self._speed[k]
 
     def command_base(self, vx: float, vy: float, wz: float) -> None:
         """Body-frame base velocity: forward, left [m/s], yaw rate [rad/s]."""
@@ -183,7 +202,7 @@ class Simulator:
         dt = m.opt.timestep
         n = 1 if duration is None else max(1, round(duration / dt))
         events: list[DetachEvent] = []
-        max_delta = self._speed * dt
+        max_delta = self._rate * dt
         for _ in range(n):
             self.base.step(dt)
             self.base.apply(d)
