@@ -10,6 +10,7 @@ iterations), clipped to the joint limits. This works the same on the twin and on
 from __future__ import annotations
 
 import logging
+from collections.abc import MutableMapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,8 +34,22 @@ CORRECTION_SPEED_RAD_S = 0.5
 CORRECTION_ACCEL_RAD_S2 = 5.0
 
 
+def _shifted(trajectory: JointTrajectory, offset: NDArray[np.float64], arm: str) -> JointTrajectory:
+    """``trajectory`` with every knot moved by ``offset`` [rad], within the joint limits."""
+    chain = arm_chain(arm)
+    positions = np.clip(np.asarray(trajectory.positions) + offset, chain.lower, chain.upper)
+    return JointTrajectory(
+        trajectory.joint_names, trajectory.times, positions, trajectory.velocities
+    )
+
+
 def follow_with_correction(
-    robot: Robot, arm: str, trajectory: JointTrajectory, rate_hz: float = 10.0, correct: bool = True
+    robot: Robot,
+    arm: str,
+    trajectory: JointTrajectory,
+    rate_hz: float = 10.0,
+    correct: bool = True,
+    sag: MutableMapping[str, NDArray[np.float64]] | None = None,
 ) -> ExecutionReport:
     """Stream ``trajectory`` to ``arm``, then remove the steady-state joint error.
 
@@ -44,16 +59,27 @@ def follow_with_correction(
         trajectory: the planned motion.
         rate_hz: command rate [Hz].
         correct: apply the steady-state compensation.
+        sag: the compensation each arm ended its last motion with, by arm (read and updated).
+            It is fed forward into the next motion, commanded as ``trajectory + sag[arm]``:
+            the sag changes slowly with the pose, so the arm keeps near the planned path,
+            instead of dropping back by the full sag as the motion starts and following the
+            path that much low (in the orchard twin up to 15 mm at the pincher: enough to
+            brush the stem that the plan cleared by 4 mm).
 
     Returns:
         The report of the main motion, with the final error after correction.
     """
-    report = robot.follow(arm, trajectory, rate_hz)
+    feed = None if sag is None or not correct else sag.get(arm)
+    goal: NDArray[np.float64] = np.asarray(trajectory.positions[-1], dtype=float)
+    if feed is not None:
+        report = robot.follow(arm, _shifted(trajectory, feed, arm), rate_hz)
+        command = np.asarray(_shifted(trajectory, feed, arm).positions[-1], dtype=float)
+    else:
+        report = robot.follow(arm, trajectory, rate_hz)
+        command = goal.copy()
     if not correct:
         return report
-    goal: NDArray[np.float64] = np.asarray(trajectory.positions[-1], dtype=float)
     chain = arm_chain(arm)
-    command = goal.copy()
     error = goal - robot.joint_positions(arm)
     for _ in range(CORRECTION_ITERATIONS):
         worst = float(np.abs(error).max())
@@ -77,6 +103,11 @@ def follow_with_correction(
         error = goal - robot.joint_positions(arm)
     final = float(np.abs(error).max())
     logger.debug("%s: residual error %.2f° after correction", arm, np.degrees(final))
+    if sag is not None:
+        if final < 5 * CORRECTION_TOLERANCE_RAD:
+            sag[arm] = command - goal
+        else:
+            sag.pop(arm, None)  # blocked or far off: nothing to learn from
     return ExecutionReport(
         report.completed or final < 5 * CORRECTION_TOLERANCE_RAD,
         report.commands,

@@ -1,0 +1,65 @@
+"""The executor's steady-state compensation, and its feed-forward into the next motion."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from locoharv.mission.execution import follow_with_correction
+from locoharv.mission.robot import ExecutionReport
+from locoharv.planning.trajectory import JointTrajectory, time_parameterize
+from locoharv.robot.arms import arm_joints
+
+SAG = np.array([0.0, -0.03, -0.01, 0.0])  # a proportional servo settles this short [rad]
+
+
+class SaggingArm:
+    """The left arm: it settles at its last setpoint plus a constant sag."""
+
+    def __init__(self) -> None:
+        self.q = np.array([0.0, 0.3, 0.3, 0.0])
+        self.commanded: list[np.ndarray] = []  # every setpoint streamed
+
+    def follow(self, arm: str, trajectory: JointTrajectory, rate_hz: float) -> ExecutionReport:
+        samples = trajectory.sample(rate_hz)
+        self.commanded += [np.asarray(p) for p in samples.positions]
+        self.q = np.asarray(samples.positions[-1]) + SAG
+        return ExecutionReport(True, len(samples.positions), trajectory.duration, 0.0)
+
+    def joint_positions(self, arm: str) -> np.ndarray:
+        return self.q.copy()
+
+
+def _move(start: np.ndarray, goal: np.ndarray) -> JointTrajectory:
+    n = len(start)
+    return time_parameterize(
+        np.stack([start, goal]),
+        np.full(n, 2.0),
+        np.full(n, 10.0),
+        joint_names=arm_joints("left_arm"),
+    )
+
+
+def test_the_sag_is_corrected_and_fed_into_the_next_motion() -> None:
+    robot = SaggingArm()
+    sag: dict[str, np.ndarray] = {}
+    goal1 = np.array([0.2, 0.5, 0.2, 0.0])
+    report = follow_with_correction(robot, "left_arm", _move(robot.q, goal1), sag=sag)  # type: ignore[arg-type]
+    assert report.completed
+    np.testing.assert_allclose(robot.q, goal1, atol=0.004)
+    np.testing.assert_allclose(sag["left_arm"], -SAG, atol=0.004)
+    # The next motion starts from where the last command left off: no drop by the sag.
+    robot.commanded.clear()
+    goal2 = np.array([0.3, 0.6, 0.1, 0.0])
+    follow_with_correction(robot, "left_arm", _move(goal1, goal2), sag=sag)  # type: ignore[arg-type]
+    np.testing.assert_allclose(robot.commanded[0], goal1 + sag["left_arm"], atol=0.004)
+    # It arrives without a correction move: the last setpoint is goal + sag.
+    np.testing.assert_allclose(robot.q, goal2, atol=0.004)
+
+
+def test_without_the_memory_each_motion_starts_uncompensated() -> None:
+    robot = SaggingArm()
+    goal1 = np.array([0.2, 0.5, 0.2, 0.0])
+    follow_with_correction(robot, "left_arm", _move(robot.q, goal1))  # type: ignore[arg-type]
+    robot.commanded.clear()
+    follow_with_correction(robot, "left_arm", _move(goal1, goal1 + 0.1))  # type: ignore[arg-type]
+    np.testing.assert_allclose(robot.commanded[0], goal1, atol=1e-9)
