@@ -79,6 +79,9 @@ class FakeRobot:
         self.cmd = (0.0, 0.0, 0.0)
         self.blocked_arm = blocked_arm
         self.fruit_in_cage = False  # the world decides, the cage measures it
+        # Pinches that close on the stem; a False closes the jaws on nothing.
+        self.pinches: list[bool] = []
+        self.stem_in_jaws = False
         self.commands: list[tuple[str, float]] = []
         self.stops = 0
 
@@ -91,6 +94,8 @@ class FakeRobot:
     def end_effector_position(self, name: str) -> float:
         if name == "cage" and self.fruit_in_cage:
             return min(self.ee["cage"], 0.8)  # the fingers stop on the fruit
+        if name == "pincher" and self.stem_in_jaws:
+            return min(self.ee["pincher"], 0.974)  # the jaws stop on the stem
         return self.ee[name]
 
     def follow(
@@ -106,6 +111,8 @@ class FakeRobot:
         return ExecutionReport(done, 1, trajectory.duration, 0.0, "" if done else "blocked")
 
     def command_end_effector(self, name: str, value: float, duration_s: float) -> None:
+        if name == "pincher" and value > self.ee["pincher"]:
+            self.stem_in_jaws = self.pinches.pop(0) if self.pinches else True
         self.ee[name] = value
         self.commands.append((name, value))
         self.t += duration_s
@@ -499,6 +506,36 @@ def test_fruit_that_stays_on_its_stem_is_a_detach_failure() -> None:
     assert result.outcomes == [Outcome.DETACH_FAILURE]
     check = next(e for e in result.log if e["event"] == "grasp_check")
     assert check["on_tree"] and check["closure"] == 1.0
+
+
+def test_a_missed_pinch_is_tried_again_from_the_pregrasp() -> None:
+    robot = FakeRobot()
+    robot.pinches = [False, True]
+    world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
+    mission, planner = _mission(robot, world)
+    result = mission.run()
+    assert result.outcomes == [Outcome.SUCCESS]
+    missed = [e for e in result.log if e["event"] == "pinch_missed"]
+    assert len(missed) == 1 and "closure 1.00" in missed[0]["message"]
+    # Back off to the pre-grasp with the jaws open, then the whole pinch phase again.
+    assert planner.harvests == [
+        tuple(s.name for s in PINCH_PHASE),
+        ("open_pincher", "pinch_back_off"),
+        tuple(s.name for s in PINCH_PHASE),
+        tuple(s.name for s in HARVEST_PHASE),
+    ]
+
+
+def test_a_pinch_that_keeps_missing_ends_as_a_detach_failure() -> None:
+    robot = FakeRobot()
+    robot.pinches = [False, False]
+    world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
+    mission, planner = _mission(robot, world)
+    result = mission.run()
+    assert result.outcomes == [Outcome.DETACH_FAILURE]
+    assert "never pinched" in result.attempts[0].reason
+    assert tuple(s.name for s in HARVEST_PHASE) not in planner.harvests  # the cage never came
+    _assert_reset(robot)
 
 
 def test_nothing_visible_is_a_perception_failure() -> None:

@@ -104,6 +104,17 @@ ALL_ARMS = ("spot_arm", "left_arm", "right_arm")
 _IDEAL_M = np.array(dac.IDEAL_FRUIT_IN_MOUNT_M)
 
 # The reset's fold steps, planned collision-checked by the planner like the sequence's own.
+# After a missed pinch: open, and back off to the pre-grasp the way the jaws came.
+_PINCH_BACK_OFF: tuple[Step, ...] = (
+    Step("open_pincher", end_effector="pincher", value=0.0),
+    Step(
+        "pinch_back_off",
+        arm="left_arm",
+        target="pregrasp",
+        allow=("pincher_peduncle", "pincher_fruit"),
+    ),
+)
+
 _RESET_FOLD: tuple[Step, ...] = (
     Step("reset_fold_left", arm="left_arm", target="folded"),
     Step("reset_fold_right", arm="right_arm", target="folded"),
@@ -194,6 +205,11 @@ class MissionConfig:
             return shaking a fruit out of the cage) [-].
         survey_spot_arm_q: Spot arm joints the survey looks from [rad] (the operator points
             the wrist camera at the canopy); None: where the approach left the arm.
+        pinch_closure_max: a pincher commanded closed that measures more than this close
+            fraction closed on nothing: the twin's 7 mm pedicel stops the jaws at 0.974 (the
+            pads give), empty jaws close to 1.000 [-].
+        pinch_retries: times a missed pinch is tried again, from a fresh estimate, before
+            the attempt ends as a detach failure [-].
     """
 
     attempts_per_fruit: int = 1
@@ -219,6 +235,8 @@ class MissionConfig:
     end_effector_time_s: float = 0.8
     carry_speed_fraction: float = 0.2
     survey_spot_arm_q: tuple[float, ...] | None = None
+    pinch_closure_max: float = 0.99
+    pinch_retries: int = 1
 
     def __post_init__(self) -> None:
         if self.attempts_per_fruit < 1:
@@ -234,6 +252,8 @@ class MissionConfig:
         for name in ("workspace_tolerance_m", "match_radius_m", "rate_hz", "attempt_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.pinch_retries < 0:
+            raise ValueError(f"pinch_retries must be >= 0, got {self.pinch_retries}")
         if not 0 < self.carry_speed_fraction <= 1:
             raise ValueError(
                 f"carry_speed_fraction must be in (0, 1], got {self.carry_speed_fraction}"
@@ -426,6 +446,8 @@ class Mission:
         self._target: FruitEstimate | None = None
         self._hung_W: NDArray[np.float64] | None = None
         self._holding = False
+        # Each arm's last steady-state compensation, fed forward (execution.py).
+        self._sag: dict[str, NDArray[np.float64]] = {}
 
     # ------------------------------------------------------------------ logging
     def _emit(self, event: str, message: str = "", **data: Any) -> None:
@@ -513,7 +535,7 @@ class Mission:
     def _follow(self, arm: str, trajectory: JointTrajectory, what: str) -> None:
         c = self.config
         report = follow_with_correction(
-            self.robot, arm, trajectory, c.rate_hz, c.correct_steady_state
+            self.robot, arm, trajectory, c.rate_hz, c.correct_steady_state, self._sag
         )
         goal = np.asarray(trajectory.positions[-1], dtype=float)
         error = float(np.abs(goal - self.robot.joint_positions(arm)).max())
@@ -686,8 +708,29 @@ class Mission:
         estimate = self._target
         self._record.estimate = estimate
         self._hung_W = estimate.center_W.copy()
-        plan = self._plan(self._to_M(estimate), estimate, PINCH_PHASE, "pinch phase")
-        self._execute(plan, "pinch phase")
+        c = self.config
+        for tries in range(c.pinch_retries + 1):
+            plan = self._plan(self._to_M(estimate), estimate, PINCH_PHASE, "pinch phase")
+            self._execute(plan, "pinch phase")
+            # The LX-16A reports its position: jaws that closed all the way hold nothing.
+            closure = float(self.robot.end_effector_position("pincher"))
+            if closure <= c.pinch_closure_max:
+                break
+            message = f"the pincher closed on nothing (closure {closure:.2f})"
+            if tries == c.pinch_retries:
+                raise _AttemptFailedError(
+                    Outcome.DETACH_FAILURE, f"{message}; the stem was never pinched"
+                )
+            self._emit("pinch_missed", f"{message}: pinching again")
+            # Open and back off along the approach (the jaws may touch the stem or the fruit
+            # as they start), then aim at where the fruit is now: the first pinch may have
+            # swung it.
+            back = self._plan(self._to_M(estimate), estimate, _PINCH_BACK_OFF, "pinch back-off")
+            self._execute(back, "pinch back-off")
+            self.robot.wait(c.settle_s)
+            fresh = self._match(list(self.locator.locate(self.robot)), estimate.center_W)
+            if fresh is not None:
+                estimate = fresh
         # The fruit hangs from the pinch now: find it again and re-plan the right arm.
         estimates = list(self.locator.locate(self.robot))
         match = self._match(estimates, estimate.center_W)
@@ -809,7 +852,11 @@ class Mission:
             for planned in plan.steps:
                 if planned.trajectory is not None and planned.step.arm is not None:
                     follow_with_correction(
-                        self.robot, planned.step.arm, planned.trajectory, self.config.rate_hz
+                        self.robot,
+                        planned.step.arm,
+                        planned.trajectory,
+                        self.config.rate_hz,
+                        sag=self._sag,
                     )
             return
         except LocoHarvError as exc:
@@ -817,7 +864,9 @@ class Mission:
                 "reset_fallback", f"no checked fold path ({exc}); folding with straight joint moves"
             )
         for arm, q in (("left_arm", dac.LEFT_ARM.folded), ("right_arm", dac.RIGHT_ARM.folded)):
-            follow_with_correction(self.robot, arm, self._straight(arm, q), self.config.rate_hz)
+            follow_with_correction(
+                self.robot, arm, self._straight(arm, q), self.config.rate_hz, sag=self._sag
+            )
 
     def _release(self) -> None:
         """Drop the held fruit into the bin before the next target."""
