@@ -69,9 +69,9 @@ def test_whole_sequence_plans_at_the_ideal_fruit_pose(length) -> None:
             arm = p.step.arm
             np.testing.assert_allclose(p.trajectory.positions[0], last[arm], atol=1e-9)
             last[arm] = p.trajectory.positions[-1]
-    # Both arms end folded with the fruit.
+    # Both arms end folded with the fruit, the right arm in its carry fold.
     np.testing.assert_allclose(last["left_arm"], dac.LEFT_ARM.folded)
-    np.testing.assert_allclose(last["right_arm"], dac.RIGHT_ARM.folded)
+    np.testing.assert_allclose(last["right_arm"], dac.RIGHT_ARM_CARRY_Q)
     # The pinch and encircle configurations meet their targets.
     targets = harvest_targets(fruit, SequenceConfig())
     traj = plan.trajectories()

@@ -133,3 +133,20 @@ def test_folded_pose_points_to_the_rear_and_clears_spot(twin) -> None:
         for site in ("left_ee", "right_ee"):
             tip_M = R_WM.T @ (data.site(site).xpos - hand.xpos)
             assert tip_M[0] < -0.2, f"{site} should point to the rear of the mount"
+
+
+def test_the_carry_fold_keeps_the_cage_level_and_eases_right_j2(twin) -> None:
+    """Folded with a fruit, the right arm lowers its link: the ring stays as level as in the
+    plain fold, and gravity loads right_j2 less (it stalled there in the twin)."""
+    model, data = twin
+    adr = [model.joint(j.name).qposadr[0] for j in dac.RIGHT_ARM.joints]
+    dof = model.joint("right_j2").dofadr[0]
+    ring, load = {}, {}
+    for name, q in (("folded", dac.RIGHT_ARM.folded), ("carry", dac.RIGHT_ARM_CARRY_Q)):
+        data.qpos[:] = model.qpos0
+        data.qpos[adr] = q
+        mujoco.mj_forward(model, data)
+        ring[name] = data.xmat[model.body("right_ring").id].reshape(3, 3)[:, 2].copy()
+        load[name] = abs(float(data.qfrc_bias[dof]))
+    np.testing.assert_allclose(ring["carry"], ring["folded"], atol=1e-6)
+    assert load["carry"] < 0.95 * load["folded"]

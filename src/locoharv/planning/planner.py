@@ -225,7 +225,11 @@ class TriManualPlanner:
                 for name, acm in (("pregrasp", self._base_acm), ("grasp", pinch_acm)):
                     c.set_acm(acm)
                     problem = build_ik(
-                        chain, left[name].position_M, q_ref, target_pitch=left[name].pitch
+                        chain,
+                        left[name].position_M,
+                        q_ref,
+                        target_pitch=left[name].pitch,
+                        position_tol_m=cfg.reach_tolerance_m,
                     )
                     sol = solve_ik(problem, is_valid=c.arm_validity("left_arm"))
                     if not sol.success:

@@ -69,7 +69,8 @@ class Step:
     Attributes:
         name: step name (used in logs, failures and the trajectory files).
         arm: the small arm that moves, or ``None`` for an end-effector command.
-        target: ``folded``, ``extended`` (joint space) or a task-space target name.
+        target: ``folded``, ``carry`` (folded with a fruit in the cage), ``extended`` (joint
+            space) or a task-space target name.
         end_effector: ``pincher``, ``cage`` or ``roll`` for end-effector steps.
         value: end-effector command: close fraction in [0, 1], or roll angle [rad]
             (``None`` for the roll steps: ``ready_roll`` turns the cage to −½ the detach angle,
@@ -145,7 +146,7 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     ),
     Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",)),
     Step("fold_left", arm="left_arm", target="folded", allow=("cage_fruit",)),
-    Step("fold_right", arm="right_arm", target="folded", allow=("cage_fruit",)),
+    Step("fold_right", arm="right_arm", target="carry", allow=("cage_fruit",)),
 )
 
 
@@ -199,6 +200,11 @@ class SequenceConfig:
             0.2 N·m/rad and the abscission lets go at 0.4 N·m (docs/fruit.md).
         end_effector_time_s: time allowed for an end-effector command [s].
         rate_hz: command stream rate [Hz] (the paper streams at 10 Hz).
+        reach_tolerance_m: an arm target reached this closely counts as reached [m]. The IK
+            solver's own tolerance is 0.1 mm; the grasp does not need it: the open jaws take the
+            stem anywhere within ±20 mm across and ±19 mm along them, and the ring clears the
+            widest fruit by 19 mm. 3 mm keeps a fruit at the edge of the arms' reach (seen:
+            2.0-2.4 mm short) harvestable.
     """
 
     grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
@@ -214,6 +220,7 @@ class SequenceConfig:
     detach_roll_rad: float = math.radians(200.0)
     end_effector_time_s: float = 0.8
     rate_hz: float = 10.0
+    reach_tolerance_m: float = 0.003
 
     def grasp_heights(self) -> tuple[float, ...]:
         """The grasp heights tried, highest first: ``grasp_above_fruit_m`` down to
@@ -350,23 +357,32 @@ def _joint_goal(
     q_now: NDArray[np.float64],
     targets: Mapping[str, Mapping[str, TaskTarget]],
     is_valid: Callable[[NDArray[np.float64]], bool],
+    tolerance_m: float,
 ) -> NDArray[np.float64]:
     design = dac.LEFT_ARM if arm == "left_arm" else dac.RIGHT_ARM
     if step.target == "folded":
         return np.array(design.folded)
+    if step.target == "carry":
+        return np.array(dac.RIGHT_ARM_CARRY_Q if arm == "right_arm" else design.folded)
     if step.target == "extended":
         return np.array(design.extended)
     if step.target is None or step.target not in targets[arm]:
         raise SequenceStepError(
             step.name,
             f"unknown target {step.target!r} for {arm}; "
-            f"available: folded, extended, {', '.join(targets[arm])}",
+            f"available: folded, carry, extended, {', '.join(targets[arm])}",
         )
     goal = targets[arm][step.target]
     # The right arm's cage targets are solved nearest the level-cage configuration: its 3 DoF
     # cannot hold the cage level, and the nearest-to-current branch can tilt it by 50°.
     q_ref = np.array(dac.RIGHT_ARM_LEVEL_Q) if arm == "right_arm" else q_now
-    problem = build_ik(arm_chain(arm), goal.position_M, q_ref, target_pitch=goal.pitch)
+    problem = build_ik(
+        arm_chain(arm),
+        goal.position_M,
+        q_ref,
+        target_pitch=goal.pitch,
+        position_tol_m=tolerance_m,
+    )
     solution = solve_ik(problem, is_valid=is_valid)
     if not solution.success:
         raise SequenceStepError(
@@ -474,7 +490,7 @@ def plan_harvest_at(
             raise SequenceStepError(step.name, "a step needs an arm or an end-effector")
         arm = step.arm
         is_valid = validity(arm, step.allow, dict(q))
-        goal = _joint_goal(step, arm, q[arm], targets, is_valid)
+        goal = _joint_goal(step, arm, q[arm], targets, is_valid, config.reach_tolerance_m)
         if step.target == "extended" and not is_valid(goal.copy()):
             # The extended pose is only a way point out of the fold: where a leaf or the next
             # fruit occupies it, the arm goes to its next target straight from where it is.

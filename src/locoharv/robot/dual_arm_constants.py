@@ -270,6 +270,12 @@ CAGE_MOUNT_PITCH_RAD = math.radians(24.9)
 # that keeps the cage near level is chosen: over the last 6 cm of the climb around the fruit it
 # stays within 8° of level, the other branch tilts 25-50° (tests/robot/test_design.py).
 RIGHT_ARM_LEVEL_Q = (0.2606, 0.0377, -0.4724)
+# The right arm folded with a fruit in the cage [rad]: as ``RIGHT_ARM.folded``, the link
+# lowered by 0.4 rad (23°) and the cage turned back level by right_j3. Folded level, the link
+# holds the cage and a 0.3 kg fruit at full lever on right_j2's single servo: the twin's
+# right_j2 stalled at its 1.7 N·m 10-13° short of the fold (3 of 50 lab trials); the lowered
+# link needs less torque there and reaches the pose.
+RIGHT_ARM_CARRY_Q = (-(math.pi - 0.25), 0.4, -math.radians(24.9) - 0.4)
 # Roll of the cage when folded [rad]: one finger points away from the Spot forearm and the other
 # two sideways, so none reaches towards the forearm the folded arm lies beside.
 CAGE_FOLDED_ROLL_RAD = math.pi / 2
