@@ -589,16 +589,19 @@ class CollisionChecker:
             moved |= self._arm_moves[arm]
         return moved
 
-    def _colliding_contacts(self, moved: NDArray[np.bool_] | None = None) -> NDArray[np.intp]:
+    def _colliding_contacts(
+        self, moved: NDArray[np.bool_] | None = None, margin_m: float | None = None
+    ) -> NDArray[np.intp]:
         """Indices of the contacts in ``data`` that are collisions (with ``moved``: only
-        those with a moved body)."""
+        those with a moved body; ``margin_m`` instead of the checker's clearance, at most it)."""
         d = self.data
         if d.ncon == 0:
             return np.zeros(0, dtype=np.intp)
         geom = d.contact.geom
         body = self._geom_body[geom]
         soft = self._compliant[body[:, 0]] | self._compliant[body[:, 1]]
-        limit = np.where(soft, -self._push_m, self.margin_m)
+        clearance = self.margin_m if margin_m is None else min(margin_m, self.margin_m)
+        limit = np.where(soft, -self._push_m, clearance)
         bad = self._relevant[body[:, 0], body[:, 1]] & (d.contact.dist < limit)
         if moved is not None:
             bad &= moved[body[:, 0]] | moved[body[:, 1]]
@@ -617,7 +620,10 @@ class CollisionChecker:
         return hits if moved is None else hits & moved[self._probe_body]
 
     def is_valid(
-        self, q_by_arm: Mapping[str, ArrayLike] | None = None, moving_only: bool = False
+        self,
+        q_by_arm: Mapping[str, ArrayLike] | None = None,
+        moving_only: bool = False,
+        margin_m: float | None = None,
     ) -> bool:
         """Whether the current state, with ``q_by_arm`` overriding some arms, is collision-free.
 
@@ -631,11 +637,14 @@ class CollisionChecker:
                 A contact between two bodies none of them moves is there whatever they do
                 (e.g. the closed pincher touching a second stem while the right arm plans),
                 so it must not make every configuration of the moving arm invalid.
+            margin_m: a smaller clearance than the checker's for this check [m] (0: only
+                touching counts), e.g. to tell a start that is merely too close from one in
+                contact.
         """
         self._evaluate(q_by_arm)
         d = self.data
         moved = self._moved_mask(q_by_arm, moving_only)
-        if d.ncon and self._colliding_contacts(moved).size:
+        if d.ncon and self._colliding_contacts(moved, margin_m).size:
             return False
         return self._occupancy is None or not self._occupied_probes(moved).any()
 

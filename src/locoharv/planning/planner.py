@@ -15,6 +15,7 @@ current state (``set_state``) and the fruit from motion capture or perception.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -33,7 +34,7 @@ from locoharv.planning.collision import (
 )
 from locoharv.planning.dual_arm_ik import build_ik, solve_ik
 from locoharv.planning.nbv import NbvConfig, NbvSolution, build_nbv, solve_nbv
-from locoharv.planning.paths import PathConfig, arm_limits, plan_trajectory
+from locoharv.planning.paths import PathConfig, arm_limits, plan_path
 from locoharv.planning.sequence import (
     HARVEST_SEQUENCE,
     FruitTarget,
@@ -43,7 +44,7 @@ from locoharv.planning.sequence import (
     harvest_targets,
     plan_harvest,
 )
-from locoharv.planning.trajectory import JointTrajectory
+from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
 
@@ -89,6 +90,9 @@ class PlannerConfig:
             pendulum: pushing it 2 cm aside takes m·g·(2/7) ≈ 0.6 N, far below what the small
             arms' servos give, while sweeping through it would not be a push. The twin
             simulates the push (and any damage to the neighbour's stem).
+        start_repair_rad: how far a path may first move a start that is inside the clearance
+            (or resting on a surface), to reach a configuration that keeps it [rad per joint].
+        start_repair_depth_m: the deepest contact such a start may be in [m].
     """
 
     nbv: NbvConfig = field(default_factory=NbvConfig)
@@ -96,6 +100,8 @@ class PlannerConfig:
     sequence: SequenceConfig = field(default_factory=SequenceConfig)
     clearance_m: float = 0.004
     neighbour_push_m: float = 0.02
+    start_repair_rad: float = math.radians(3.0)
+    start_repair_depth_m: float = 0.002
 
 
 @dataclass(frozen=True)
@@ -230,6 +236,7 @@ class TriManualPlanner:
                         q_ref,
                         target_pitch=left[name].pitch,
                         position_tol_m=cfg.reach_tolerance_m,
+                        orientation_tol_rad=cfg.reach_tolerance_rad,
                     )
                     sol = solve_ik(problem, is_valid=c.arm_validity("left_arm"))
                     if not sol.success:
@@ -319,15 +326,52 @@ class TriManualPlanner:
     ) -> JointTrajectory:
         chain = arm_chain(arm)
         vel, acc = arm_limits(arm)
-        return plan_trajectory(
-            arm,
-            q_a,
-            q_b,
-            is_valid,
-            chain.lower,
-            chain.upper,
-            vel,
-            acc,
-            self.config.paths,
-            check_motion=self.checker.motion_validity(arm, self.config.paths.max_step_rad),
-        )
+        paths = self.config.paths
+        check = self.checker.motion_validity(arm, paths.max_step_rad)
+        start = q_a
+        if not is_valid(q_a):
+            start = self._repair_start(arm, q_a, is_valid)
+        path = plan_path(arm, start, q_b, is_valid, chain.lower, chain.upper, paths, check)
+        waypoints = path.waypoints
+        if start is not q_a:
+            waypoints = np.vstack([q_a, waypoints])
+        return time_parameterize(waypoints, vel, acc, joint_names=path.joint_names)
+
+    def _repair_start(
+        self, arm: str, q_a: NDArray[np.float64], is_valid: IsValid
+    ) -> NDArray[np.float64]:
+        """A valid configuration near a start that is only too close to an obstacle.
+
+        The arm may stop inside its clearance, or resting against a branch (the base stands a
+        centimetre off where the plan assumed, sag, sway). When it is no deeper than
+        ``PlannerConfig.start_repair_depth_m`` in anything, configurations up to
+        ``PlannerConfig.start_repair_rad`` away are sampled, nearest first, for one that keeps
+        the clearance and is reached by a straight move no deeper than that (as MoveIt's
+        start-state repair). Returns ``q_a`` when there is none, for the path planner to report.
+        """
+        c = self.checker
+        # The physics holds a touching arm within a millimetre or two of a surface; deeper
+        # is not a state an arm gets into by itself.
+        touch = -self.config.start_repair_depth_m
+        if not c.is_valid({arm: q_a}, moving_only=True, margin_m=touch):
+            return q_a
+        rng = np.random.default_rng(0)
+        limit = self.config.start_repair_rad
+        chain = arm_chain(arm)
+        step = self.config.paths.max_step_rad
+        for radius in (0.25 * limit, 0.5 * limit, limit):
+            for _ in range(20):
+                q = np.clip(q_a + rng.uniform(-radius, radius, len(q_a)), chain.lower, chain.upper)
+                if not is_valid(q):
+                    continue
+                n = max(1, math.ceil(float(np.max(np.abs(q - q_a))) / step))
+                if all(
+                    c.is_valid({arm: q_a + (k / n) * (q - q_a)}, moving_only=True, margin_m=touch)
+                    for k in range(1, n)
+                ):
+                    logger.info(
+                        "%s: start within the clearance; leaving it by %.2f°",
+                        arm, math.degrees(float(np.max(np.abs(q - q_a)))),
+                    )  # fmt: skip
+                    return q
+        return q_a

@@ -205,6 +205,8 @@ class SequenceConfig:
             stem anywhere within ±20 mm across and ±19 mm along them, and the ring clears the
             widest fruit by 19 mm. 3 mm keeps a fruit at the edge of the arms' reach (seen:
             2.0-2.4 mm short) harvestable.
+        reach_tolerance_rad: the same for the pincher's pitch [rad]: 2° tilts the jaws' 16 mm
+            height by under 0.6 mm at the stem.
     """
 
     grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
@@ -221,6 +223,7 @@ class SequenceConfig:
     end_effector_time_s: float = 0.8
     rate_hz: float = 10.0
     reach_tolerance_m: float = 0.003
+    reach_tolerance_rad: float = math.radians(2.0)
 
     def grasp_heights(self) -> tuple[float, ...]:
         """The grasp heights tried, highest first: ``grasp_above_fruit_m`` down to
@@ -358,12 +361,15 @@ def _joint_goal(
     targets: Mapping[str, Mapping[str, TaskTarget]],
     is_valid: Callable[[NDArray[np.float64]], bool],
     tolerance_m: float,
+    tolerance_rad: float,
 ) -> NDArray[np.float64]:
     design = dac.LEFT_ARM if arm == "left_arm" else dac.RIGHT_ARM
     if step.target == "folded":
         return np.array(design.folded)
     if step.target == "carry":
-        return np.array(dac.RIGHT_ARM_CARRY_Q if arm == "right_arm" else design.folded)
+        # Lowered where that is free (it can meet the Spot forearm at some views), else level.
+        carry = np.array(dac.RIGHT_ARM_CARRY_Q if arm == "right_arm" else design.folded)
+        return carry if is_valid(carry) else np.array(design.folded)
     if step.target == "extended":
         return np.array(design.extended)
     if step.target is None or step.target not in targets[arm]:
@@ -382,6 +388,7 @@ def _joint_goal(
         q_ref,
         target_pitch=goal.pitch,
         position_tol_m=tolerance_m,
+        orientation_tol_rad=tolerance_rad,
     )
     solution = solve_ik(problem, is_valid=is_valid)
     if not solution.success:
@@ -389,7 +396,8 @@ def _joint_goal(
             step.name,
             f"{arm} cannot reach its {step.target} target "
             f"{np.round(goal.position_M, 3).tolist()} m in M: {solution.reason} "
-            f"(closest {solution.position_error_m * 1e3:.1f} mm)",
+            f"(closest {solution.position_error_m * 1e3:.1f} mm, "
+            f"{math.degrees(solution.orientation_error_rad):.1f}°)",
         )
     return solution.q
 
@@ -490,7 +498,15 @@ def plan_harvest_at(
             raise SequenceStepError(step.name, "a step needs an arm or an end-effector")
         arm = step.arm
         is_valid = validity(arm, step.allow, dict(q))
-        goal = _joint_goal(step, arm, q[arm], targets, is_valid, config.reach_tolerance_m)
+        goal = _joint_goal(
+            step,
+            arm,
+            q[arm],
+            targets,
+            is_valid,
+            config.reach_tolerance_m,
+            config.reach_tolerance_rad,
+        )
         if step.target == "extended" and not is_valid(goal.copy()):
             # The extended pose is only a way point out of the fold: where a leaf or the next
             # fruit occupies it, the arm goes to its next target straight from where it is.

@@ -85,6 +85,8 @@ class SimRobot:
         samples = trajectory.sample(rate_hz)
         period = 1.0 / rate_hz
         t0 = self.sim.time
+        if arm == "spot_arm":
+            self.sim.release_hand()
         worst = 0.0
         for k, q in enumerate(samples.positions):
             # Each setpoint is reached over one period: MOVE_TIME_WRITE on the LX-16A, and
@@ -105,6 +107,8 @@ class SimRobot:
             self.sim.step(0.02)
             waited += 0.02
         final = float(np.abs(self.sim.joint_positions(arm) - goal).max())
+        if arm == "spot_arm" and not np.any(self.sim.base.commanded):
+            self.sim.hold_hand()  # Spot holds the hand where the motion ended
         completed = final < 5 * SETTLE_TOLERANCE_RAD
         reason = "" if completed else f"{arm} stopped {np.degrees(final):.1f}° short of the goal"
         return ExecutionReport(completed, len(samples.positions), self.sim.time - t0, worst, reason)

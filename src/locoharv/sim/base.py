@@ -138,6 +138,11 @@ class BaseMotion:
             [v[0], v[1], np.clip(wz, -cfg.max_yaw_rate_rad_s, cfg.max_yaw_rate_rad_s)]
         )
 
+    @property
+    def commanded(self) -> NDArray[np.float64]:
+        """The body-frame velocity command (vx, vy, wz) [m/s, rad/s]."""
+        return self._command.copy()
+
     def stop(self) -> None:
         """Command zero velocity (the base decelerates within its limits)."""
         self._command = np.zeros(3)

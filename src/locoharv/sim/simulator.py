@@ -47,11 +47,20 @@ class SimConfig:
         wind_period_s: how often wind forces are recomputed [s].
         spot_arm_feedforward: apply gravity/Coriolis feed-forward to the Spot arm.
         initial_spot_arm: Spot arm configuration at reset [rad].
+        hold_hand: while the body stands and the Spot arm is not moving, Spot's arm
+            controller keeps the hand still in the world, as for an arm command held in the
+            odometry frame: the body's sway (0.6° of pitch in the orchard) would otherwise move
+            the dual arm 1-2 cm under a stem the pincher is closing on (:meth:`hold_hand`).
+        hold_period_s: how often the held hand pose is re-solved against the body [s] (the
+            sway is below 1 Hz; at 40 Hz each re-solve moves a joint by under 0.1°, and the
+            IK's 0.1 ms is paid 12 times less often than at every physics step).
     """
 
     wind_period_s: float = 0.01
     spot_arm_feedforward: bool = True
     initial_spot_arm: tuple[float, ...] = sc.ARM_READY_Q
+    hold_hand: bool = True
+    hold_period_s: float = 0.025
 
 
 class Simulator:
@@ -78,6 +87,10 @@ class Simulator:
         self._spot_dofs = np.array([m.joint(n).dofadr[0] for n in sc.ARM_JOINT_NAMES])
         self._spot_effort = np.array([j.effort for j in sc.ARM_JOINTS])
         self._next_wind = 0.0
+        self._spot_act = np.array([self._act_index[n] for n in sc.ARM_JOINT_NAMES])
+        self._body_mocap = int(m.body_mocapid[m.body("body").id])
+        self._held_hand_W: NDArray[np.float64] | None = None
+        self._next_hold = 0.0
         self.events: list[DetachEvent] = []
         self.reset()
 
@@ -99,6 +112,7 @@ class Simulator:
         self._target = d.qpos[self._qadr].copy()
         d.ctrl[self._act_ids] = self._target
         self._next_wind = 0.0
+        self._held_hand_W = None
         self.detachment.reset(d)
         self.events = []
 
@@ -183,8 +197,56 @@ class Simulator:
         self._rate[k] = self._speed[k]
 
     def command_base(self, vx: float, vy: float, wz: float) -> None:
-        """Body-frame base velocity: forward, left [m/s], yaw rate [rad/s]."""
+        """Body-frame base velocity: forward, left [m/s], yaw rate [rad/s]. A walking body
+        does not hold the hand in the world."""
         self.base.command(vx, vy, wz)
+        if vx or vy or wz:
+            self.release_hand()
+
+    def _body_X(self) -> NDArray[np.float64]:
+        d = self.data
+        X = np.eye(4)
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, d.mocap_quat[self._body_mocap])
+        X[:3, :3] = R.reshape(3, 3)
+        X[:3, 3] = d.mocap_pos[self._body_mocap]
+        return X
+
+    def hold_hand(self) -> None:
+        """Keep the Spot arm's hand where its setpoint puts it now, in the world, against the
+        body's sway (``SimConfig.hold_hand``; a no-op when that is off). Released by the next
+        Spot arm motion (:meth:`release_hand`) or a base velocity command."""
+        if not self.config.hold_hand:
+            return
+        from locoharv.robot.arms import arm_chain
+
+        q = self._target[self._spot_act]
+        self._held_hand_W = self._body_X() @ arm_chain("spot_arm").fk(q)
+        self._next_hold = self.time
+
+    def release_hand(self) -> None:
+        """Stop holding the hand in the world: the Spot arm holds its joints."""
+        self._held_hand_W = None
+
+    @property
+    def holding_hand(self) -> bool:
+        """Whether the Spot arm is holding the hand still in the world."""
+        return self._held_hand_W is not None
+
+    def _track_held_hand(self) -> None:
+        from locoharv.planning.spot_ik import spot_arm_ik
+
+        assert self._held_hand_W is not None
+        X_WB = self._body_X()
+        R = X_WB[:3, :3]
+        X_BH = np.eye(4)
+        X_BH[:3, :3] = R.T @ self._held_hand_W[:3, :3]
+        X_BH[:3, 3] = R.T @ (self._held_hand_W[:3, 3] - X_WB[:3, 3])
+        q_ref = self._target[self._spot_act]
+        solutions = spot_arm_ik(X_BH, q_ref=q_ref)
+        if len(solutions):
+            self._target[self._spot_act] = solutions[0]
+            self._rate[self._spot_act] = self._speed[self._spot_act]
 
     def stop(self) -> None:
         """Stop the base and hold every joint where it is."""
@@ -206,6 +268,9 @@ class Simulator:
         for _ in range(n):
             self.base.step(dt)
             self.base.apply(d)
+            if self._held_hand_W is not None and d.time >= self._next_hold:
+                self._track_held_hand()
+                self._next_hold = d.time + self.config.hold_period_s
             ctrl = d.ctrl[self._act_ids]
             d.ctrl[self._act_ids] = ctrl + np.clip(self._target - ctrl, -max_delta, max_delta)
             if self.config.spot_arm_feedforward:
