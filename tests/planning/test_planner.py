@@ -109,3 +109,49 @@ def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
             assert checker.check_motion(arm, a, b, max_step_rad=FINE_STEP_RAD), step.step.name
         checker.set_acm(base)
         q[arm] = P[-1]
+
+
+def test_a_start_inside_the_clearance_is_left_first_and_a_deep_one_is_refused() -> None:
+    """The arm may stop a little inside its clearance, or resting on a surface; the path first
+    leaves it. A start deep inside an obstacle is still refused."""
+    import mujoco
+
+    from locoharv.errors import PathPlanningError
+    from locoharv.robot import spot_constants as sc
+    from locoharv.robot.model import CONTYPE_ROBOT, CONTYPE_WORLD, robot_spec
+
+    def planner_with_box(offset_m: float) -> tuple[TriManualPlanner, np.ndarray]:
+        probe = CollisionChecker(robot_spec().compile())
+        probe.set_arm("spot_arm", sc.ARM_READY_Q)
+        probe.set_arm("left_arm", dac.LEFT_ARM.folded)
+        probe.set_arm("right_arm", dac.RIGHT_ARM.folded)
+        probe.is_valid()
+        d, m = probe.data, probe.model
+        jaw = d.geom_xpos[m.geom("left_jaw_pad").id].copy()
+        spec = robot_spec()
+        box = spec.worldbody.add_body(
+            name="obstacle", pos=(jaw + np.array([0, 0, offset_m])).tolist()
+        )
+        box.add_geom(name="obstacle_box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01] * 3,
+                     contype=CONTYPE_WORLD, conaffinity=CONTYPE_ROBOT)  # fmt: skip
+        planner = TriManualPlanner(spec.compile())
+        planner.checker.set_arm("spot_arm", sc.ARM_READY_Q)
+        planner.checker.set_arm("right_arm", dac.RIGHT_ARM.folded)
+        return planner, np.array(dac.LEFT_ARM.folded)
+
+    goal = np.array(dac.LEFT_ARM.extended)
+    for offset in np.arange(0.06, 0.0, -0.001):
+        planner, q0 = planner_with_box(offset)
+        c = planner.checker
+        if not c.arm_validity("left_arm")(q0):
+            break
+    assert c.is_valid({"left_arm": q0}, moving_only=True, margin_m=0.0)  # only too close
+    traj = planner._path("left_arm", q0, goal, c.arm_validity("left_arm"))
+    np.testing.assert_allclose(traj.positions[0], q0)
+    np.testing.assert_allclose(traj.positions[-1], goal)
+    assert c.arm_validity("left_arm")(np.asarray(traj.positions[1]))  # out of the clearance
+    # Sunk into the box: no repair.
+    planner, q0 = planner_with_box(0.0)
+    assert "obstacle" in planner.checker.explain({"left_arm": q0})
+    with pytest.raises(PathPlanningError, match="start in collision"):
+        planner._path("left_arm", q0, goal, planner.checker.arm_validity("left_arm"))

@@ -167,3 +167,27 @@ def test_a_timed_setpoint_moves_every_joint_in_step() -> None:
     np.testing.assert_allclose(progress[True][moving], 0.2, atol=0.02)
     # Untimed: the small moves are already done while the large one is still under way.
     assert progress[False][moving].max() - progress[False][moving].min() > 0.2
+
+
+def test_the_spot_arm_holds_the_hand_still_against_the_body_sway() -> None:
+    """Orchard sway (0.6° at 0.8 Hz) swings a hand held by its joints by centimetres; held in
+    the world, it stays within a centimetre (measured 8 mm against 30 mm: the arm's servos
+    lag the 40 Hz re-solves); a base command releases it."""
+    from locoharv.sim.simulator import SimConfig
+
+    world = build_world(load_scene("orchard"), 0)
+    spread = {}
+    for hold in (False, True):
+        sim = Simulator(world, SimConfig(hold_hand=hold))
+        sim.step(0.3)
+        sim.hold_hand()
+        assert sim.holding_hand == hold
+        hand = []
+        for _ in range(40):
+            sim.step(0.05)
+            hand.append(sim.site_pose("hand")[:3, 3])
+        spread[hold] = float(np.ptp(np.array(hand), axis=0).max())
+    assert spread[False] > 0.01
+    assert spread[True] < 0.4 * spread[False] and spread[True] < 0.01
+    sim.command_base(0.2, 0.0, 0.0)
+    assert not sim.holding_hand
