@@ -574,8 +574,19 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         mocap_pos[base, :2] = gx, gy
         mocap_quat[base] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
         planner.set_state(sim.data.qpos, mocap_pos, mocap_quat)
-        valid = planner.checker.arm_validity("spot_arm")
-        survey = survey_pose(np.array([config.standoff_m, 0.0, height_B]), valid)
+        fruit_B = np.array([config.standoff_m, 0.0, height_B])
+        try:
+            survey = survey_pose(fruit_B, planner.checker.arm_validity("spot_arm"))
+        except ValueError:
+            # Every pose meets the tree there: check self-collision only (at the start, clear
+            # of trees), as an operator would aim the camera and then mind the branches.
+            planner.set_state(sim.data.qpos, sim.data.mocap_pos, sim.data.mocap_quat)
+            survey = survey_pose(fruit_B, planner.checker.arm_validity("spot_arm"))
+            setup_log.append(
+                {"time": 0.0, "state": "setup", "event": "survey_pose",
+                 "message": "no survey pose is clear of the tree at the stand-off; "
+                 "self-collision only"}
+            )  # fmt: skip
         mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))
     mission = Mission(
         robot, planner, locator, operator, mission_config, fruit_associator(world, sim), sync

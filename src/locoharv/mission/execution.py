@@ -4,7 +4,9 @@ The LX-16A's position loop is proportional, so under the arm's weight each joint
 little short of its setpoint (about 2° at the left arm's shoulder, 8 mm at the pincher). The
 servos report their position, so the executor corrects that offset: after a motion it measures
 e = q_goal − q_measured and re-commands q_goal + e (integral action at the task level, a few
-iterations), clipped to the joint limits. This works the same on the twin and on hardware.
+iterations), clipped to the joint limits. Given a ``sag`` memory, the compensation an arm ended
+its last motion with is added to the whole of its next one, so that the arm does not drop back
+by the sag as that motion starts. This works the same on the twin and on hardware.
 """
 
 from __future__ import annotations
@@ -72,8 +74,9 @@ def follow_with_correction(
     feed = None if sag is None or not correct else sag.get(arm)
     goal: NDArray[np.float64] = np.asarray(trajectory.positions[-1], dtype=float)
     if feed is not None:
-        report = robot.follow(arm, _shifted(trajectory, feed, arm), rate_hz)
-        command = np.asarray(_shifted(trajectory, feed, arm).positions[-1], dtype=float)
+        shifted = _shifted(trajectory, feed, arm)
+        report = robot.follow(arm, shifted, rate_hz)
+        command = np.asarray(shifted.positions[-1], dtype=float)
     else:
         report = robot.follow(arm, trajectory, rate_hz)
         command = goal.copy()
