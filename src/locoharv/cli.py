@@ -736,7 +736,9 @@ def cmd_emulate(args: argparse.Namespace) -> int:
 
     from locoharv.drivers.emulate import serve_until, start_emulators
 
-    emulators = start_emulators(args.servos, args.run_dir, args.spot_port)
+    emulators = start_emulators(
+        args.servos, args.run_dir, args.spot_port, stem_in_pincher=not args.no_stem
+    )
 
     def ready(state: dict[str, Any]) -> None:
         console = _console()
@@ -753,6 +755,11 @@ def _add_emulate_parser(sub: Any) -> None:
     p.add_argument("--servos", default="examples/servos.yaml", help="servo calibration YAML")
     p.add_argument("--run-dir", default="/tmp/locoharv-emulate", help="pty link, CA, state")
     p.add_argument("--spot-port", type=int, default=50443, help="local Spot port (0: any)")
+    p.add_argument(
+        "--no-stem",
+        action="store_true",
+        help="nothing between the pincher's jaws (default: a 7 mm stem, as a dowel on the bench)",
+    )
     p.set_defaults(func=cmd_emulate)
 
 

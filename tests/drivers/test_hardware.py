@@ -90,21 +90,18 @@ def test_emulate_then_harvest_with_the_hardware_backend(tmp_path: Path) -> None:
         assert main([*argv, "--target", target, "--out", str(out)]) == 0
         summary = json.loads((out / "mission.json").read_text())
         commands = [json.loads(line) for line in (out / "commands.jsonl").read_text().splitlines()]
-        # The NBV move and the pinch phase went out through the drivers. The emulated bench
-        # has no stem between the jaws: the pincher servo closes all the way, and the mission
-        # backs off, pinches again and then stops before the cage comes.
+        # The NBV move and the whole sequence went out through the drivers (the emulated bench
+        # holds a stem between the jaws: the pincher servo stops on it, the pinch check passes).
         events = [(e["state"], e["event"]) for e in summary["log"]]
-        assert ("nbv", "nbv_planned") in events and ("harvest", "pinch_missed") in events
+        assert ("nbv", "nbv_planned") in events and ("verify", "grasp_check") in events
+        assert ("harvest", "pinch_missed") not in events
         steps = [e["message"] for e in summary["log"] if e["event"] == "step"]
-        assert any("unfold_right" in s for s in steps) and any("pinch done" in s for s in steps)
-        assert any("pinch back-off" in s for s in steps)
-        assert not any("rotate" in s for s in steps)
+        assert any("rotate" in s for s in steps) and any("fold_right" in s for s in steps)
         follows = [c for c in commands if c["command"] == "follow"]
         assert {c["arm"] for c in follows} == {"spot_arm", "left_arm", "right_arm"}
         assert all(c["sent"] for c in commands)
-        # The emulated robot has no stem to pinch: the mission says so from its sensors.
+        # The emulated robot has no fruit to twist off: the mission says so from its sensors.
         assert summary["outcomes"] == ["detach_failure"]
-        assert any("never pinched" in e["message"] for e in summary["log"])
         feedback = summary["feedback"]
         assert "error" not in feedback and len(feedback["servo_health"]) == 12
         # Reset: the Spot arm back where it started (stowed), both small arms folded.

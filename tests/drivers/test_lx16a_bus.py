@@ -20,7 +20,7 @@ from locoharv.drivers.lx16a_bus import (
     Lx16aBus,
     load_servo_config,
 )
-from locoharv.drivers.lx16a_emulator import Lx16aEmulator, serve
+from locoharv.drivers.lx16a_emulator import Lx16aEmulator, VirtualServo, serve
 from locoharv.errors import ConfigError, ServoFaultError
 from locoharv.planning.trajectory import time_parameterize
 
@@ -251,3 +251,36 @@ def test_serve_runs_the_emulator_until_stopped() -> None:
     stop.set()
     worker.join(5.0)
     assert not worker.is_alive()
+
+
+def test_an_object_in_the_way_stops_a_virtual_servo_there() -> None:
+    """A stem between the jaws: the pincher servo stops on it closing, and opens freely."""
+    servo = VirtualServo(6, 100.0, 100.0, 0.0, stop_ticks=600.0)
+    servo.move(900.0, 0.5, now=0.0)
+    assert servo.position(0.1) < 600.0
+    assert servo.position(2.0) == pytest.approx(600.0)
+    servo.move(100.0, 0.5, now=2.0)
+    assert servo.position(3.0) == pytest.approx(100.0)
+    # From beyond the object, moving away from it, nothing is in the way.
+    past = VirtualServo(6, 700.0, 700.0, 0.0, stop_ticks=600.0)
+    past.move(900.0, 0.5, now=0.0)
+    assert past.position(2.0) == pytest.approx(900.0)
+
+
+def test_emulate_puts_a_stem_in_the_pincher_unless_told_not_to(tmp_path: Path) -> None:
+    from locoharv.drivers.emulate import STEM_CLOSE_FRACTION, start_emulators
+    from locoharv.drivers.lx16a_bus import END_EFFECTOR_RANGES_RAD, load_servo_config
+
+    servos_yaml = Path(__file__).resolve().parents[2] / "examples" / "servos.yaml"
+    pincher = next(s for s in load_servo_config(servos_yaml).servos if s.joint == "pincher")
+    lo, hi = END_EFFECTOR_RANGES_RAD["pincher"]
+    for stem in (True, False):
+        emulators = start_emulators(servos_yaml, tmp_path / str(stem), 0, stem_in_pincher=stem)
+        try:
+            stop = emulators.servo_bus.servos[pincher.id].stop_ticks
+            if stem:
+                assert stop == pytest.approx(pincher.to_ticks(lo + STEM_CLOSE_FRACTION * (hi - lo)))
+            else:
+                assert stop is None
+        finally:
+            emulators.close()

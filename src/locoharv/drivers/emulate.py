@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from locoharv.drivers.lx16a_bus import load_servo_config
+from locoharv.drivers.lx16a_bus import END_EFFECTOR_RANGES_RAD, load_servo_config
 from locoharv.drivers.lx16a_emulator import Lx16aEmulator
 
 __all__ = ["DEFAULT_RUN_DIR", "DEFAULT_SPOT_PORT", "EmulatorSet", "start_emulators"]
@@ -35,6 +35,9 @@ DEFAULT_RUN_DIR = Path("/tmp/locoharv-emulate")
 # The local Spot's port: fixed, so a robot config can name it (a robot listens on 443).
 DEFAULT_SPOT_PORT = 50443
 STATE_FILE = "emulate.json"
+# Where a 7 mm stem stops the pincher's jaws, as a close fraction: measured in the twin (a
+# pinched pedicel reads 0.974; MissionConfig.pinch_closure_max is 0.99).
+STEM_CLOSE_FRACTION = 0.974
 SERVO_LINK = "servo-bus"
 
 
@@ -78,6 +81,7 @@ def start_emulators(
     run_dir: str | Path = DEFAULT_RUN_DIR,
     spot_port: int = DEFAULT_SPOT_PORT,
     latency_s: float = 0.0,
+    stem_in_pincher: bool = True,
 ) -> EmulatorSet:
     """Start the servo-bus emulator (the servos of ``servos_yaml``) and the local Spot.
 
@@ -86,6 +90,10 @@ def start_emulators(
         run_dir: where the pty link, the CA certificate and ``emulate.json`` go.
         spot_port: the local Spot's TCP port on 127.0.0.1 (0: any free port).
         latency_s: servo reply latency [s].
+        stem_in_pincher: a 7 mm stem (a dowel on the bench) between the pincher's jaws: the
+            pincher servo stops where the twin's pedicel stops the jaws (close fraction
+            ``STEM_CLOSE_FRACTION``), so that the mission's pinch check passes and the whole
+            sequence runs, as in a bench rehearsal with a dowel held in the jaws.
     """
     from locoharv.drivers.spot_emulator import SpotEmulator
 
@@ -93,7 +101,15 @@ def start_emulators(
     run.mkdir(parents=True, exist_ok=True)
     config = load_servo_config(servos_yaml)
     ticks = {s.id: s.offset for s in config.servos}
-    bus = Lx16aEmulator(sorted(ticks), initial_ticks=ticks, latency_s=latency_s).start()
+    stops: dict[int, float] = {}
+    if stem_in_pincher:
+        lo, hi = END_EFFECTOR_RANGES_RAD["pincher"]
+        for servo in config.servos:
+            if servo.joint == "pincher":
+                stops[servo.id] = servo.to_ticks(lo + STEM_CLOSE_FRACTION * (hi - lo))
+    bus = Lx16aEmulator(
+        sorted(ticks), initial_ticks=ticks, latency_s=latency_s, stops=stops
+    ).start()
     try:
         spot = SpotEmulator(run, port=spot_port).start()
     except Exception:

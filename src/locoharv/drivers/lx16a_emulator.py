@@ -64,6 +64,8 @@ class VirtualServo:
         temp_c: temperature it reports [°C].
         answering: replies to reads (False: a dead servo or a broken wire).
         loaded: torque on (LOAD_OR_UNLOAD_WRITE 1).
+        stop_ticks: an object in the way (a stem between the pincher's jaws): a move towards
+            and past it stops there [ticks]; None: nothing in the way.
     """
 
     servo_id: int
@@ -75,15 +77,28 @@ class VirtualServo:
     temp_c: int = _NOMINAL_TEMP_C
     answering: bool = True
     loaded: bool = True
+    stop_ticks: float | None = None
 
     def position(self, now: float) -> float:
-        """Position at ``now`` [ticks]: linear towards the target, capped at the no-load speed."""
+        """Position at ``now`` [ticks]: linear towards the target, capped at the no-load speed,
+        and held at ``stop_ticks`` if that lies on the way."""
         delta = self.target_ticks - self.start_ticks
         if delta == 0.0:
             return self.target_ticks
         duration = max(self.move_time_s, abs(delta) / SPEED_TICKS_PER_S)
         s = min(1.0, max(0.0, (now - self.start_time) / duration))
-        return self.start_ticks + s * delta
+        p = self.start_ticks + s * delta
+        stop = self.stop_ticks
+        if stop is not None:
+            # The object is met from the side the servo started on, moving across it.
+            free = 1.0 if self._free_side >= 0 else -1.0
+            if delta * free < 0 and (self.start_ticks - stop) * free >= 0:
+                p = max(p, stop) if free > 0 else min(p, stop)
+        return p
+
+    def __post_init__(self) -> None:
+        stop = self.stop_ticks
+        self._free_side = 0.0 if stop is None else float(np.sign(self.start_ticks - stop) or 1.0)
 
     def move(self, target_ticks: float, move_time_s: float, now: float) -> None:
         """Start a move from where it is now."""
@@ -110,6 +125,7 @@ class Lx16aEmulator:
         echo: echo the host's bytes back (half-duplex wire).
         rng: random stream for the probabilistic faults (seeded for determinism).
         clock: time source for the servos' motion [s].
+        stops: per servo id, an object in its way [ticks] (``VirtualServo.stop_ticks``).
     """
 
     def __init__(
@@ -123,13 +139,15 @@ class Lx16aEmulator:
         echo: bool = False,
         rng: np.random.Generator | None = None,
         clock: Callable[[], float] = time.monotonic,
+        stops: dict[int, float] | None = None,
     ) -> None:
         self.clock = clock
         now = clock()
         self.servos: dict[int, VirtualServo] = {}
         for sid in servo_ids:
             ticks = initial_ticks[sid] if isinstance(initial_ticks, dict) else initial_ticks
-            self.servos[sid] = VirtualServo(sid, float(ticks), float(ticks), now)
+            stop = None if stops is None else stops.get(sid)
+            self.servos[sid] = VirtualServo(sid, float(ticks), float(ticks), now, stop_ticks=stop)
         self.latency_s = latency_s
         self.drop_rate = drop_rate
         self.corrupt_rate = corrupt_rate
