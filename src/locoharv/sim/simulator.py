@@ -244,7 +244,8 @@ class Simulator:
         X_BH[:3, 3] = R.T @ (self._held_hand_W[:3, 3] - X_WB[:3, 3])
         q_ref = self._target[self._spot_act]
         solutions = spot_arm_ik(X_BH, q_ref=q_ref)
-        if len(solutions):
+        # Sway needs small corrections; a far solution would be another IK branch.
+        if len(solutions) and float(np.abs(solutions[0] - q_ref).max()) < 0.1:
             self._target[self._spot_act] = solutions[0]
             self._rate[self._spot_act] = self._speed[self._spot_act]
 
