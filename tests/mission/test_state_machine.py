@@ -508,12 +508,17 @@ def test_fruit_that_stays_on_its_stem_is_a_detach_failure() -> None:
     assert check["on_tree"] and check["closure"] == 1.0
 
 
-def test_a_missed_pinch_is_tried_again_from_the_pregrasp() -> None:
+def _run_with_pinches(pinches: list[bool]) -> tuple[FakeRobot, Any, Any]:
+    """A mission whose pinches close on the stem (True) or on nothing (False), in turn."""
     robot = FakeRobot()
-    robot.pinches = [False, True]
+    robot.pinches = pinches
     world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
     mission, planner = _mission(robot, world)
-    result = mission.run()
+    return robot, planner, mission.run()
+
+
+def test_a_missed_pinch_is_tried_again_from_the_pregrasp() -> None:
+    _, planner, result = _run_with_pinches([False, True])
     assert result.outcomes == [Outcome.SUCCESS]
     missed = [e for e in result.log if e["event"] == "pinch_missed"]
     assert len(missed) == 1 and "closure 1.00" in missed[0]["message"]
@@ -527,11 +532,7 @@ def test_a_missed_pinch_is_tried_again_from_the_pregrasp() -> None:
 
 
 def test_a_pinch_that_keeps_missing_ends_as_a_detach_failure() -> None:
-    robot = FakeRobot()
-    robot.pinches = [False, False]
-    world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
-    mission, planner = _mission(robot, world)
-    result = mission.run()
+    robot, planner, result = _run_with_pinches([False, False])
     assert result.outcomes == [Outcome.DETACH_FAILURE]
     assert "never pinched" in result.attempts[0].reason
     assert tuple(s.name for s in HARVEST_PHASE) not in planner.harvests  # the cage never came

@@ -25,16 +25,13 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from locoharv.sim.base import _rot_z
+
 __all__ = ["LegOdometry"]
 
 
 def _planar(X: NDArray[np.float64]) -> tuple[float, float, float]:
     return float(X[0, 3]), float(X[1, 3]), math.atan2(float(X[1, 0]), float(X[0, 0]))
-
-
-def _rot_z(yaw: float) -> NDArray[np.float64]:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class LegOdometry:
