@@ -7,12 +7,14 @@ import json
 import math
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
 from locoharv.errors import UnknownNameError
 from locoharv.experiments.recording import read_topics, write_episode
 from locoharv.experiments.trial import (
+    FruitAssociator,
     TrialConfig,
     TrialResult,
     run_trial,
@@ -20,7 +22,10 @@ from locoharv.experiments.trial import (
     truth_outcome,
 )
 from locoharv.mission import TRANSITIONS, MissionState, Outcome
-from locoharv.sim.fruit import DetachEvent, FruitState
+from locoharv.sim.fruit import DetachEvent, FruitState, fruit_center_and_axis
+from locoharv.sim.scene import load_scene
+from locoharv.sim.simulator import Simulator
+from locoharv.sim.world import build_world
 
 
 def _event(kind: FruitState, fruit: int = 0) -> DetachEvent:
@@ -40,6 +45,32 @@ def test_truth_outcome_maps_the_fruit_fate() -> None:
     # Aborts before the grasp keep the mission's code; a fruit knocked off and lost is a slip.
     assert truth_outcome(Outcome.UNREACHABLE, [], 0, False) is Outcome.UNREACHABLE
     assert truth_outcome(Outcome.TARGET_LOST, [detached], 0, False) is Outcome.SLIP
+
+
+def test_truth_judges_the_fruit_the_arms_went_for() -> None:
+    """After a harvest the fruit is in the cage and a neighbour may hang where it hung: the
+    trial's truth takes the fruit the estimate was matched to when the mission used it."""
+    world = build_world(load_scene("orchard"), 3)
+    sim = Simulator(world)
+    associate = FruitAssociator(world, sim)
+    harvested, neighbour = world.fruits[0], world.fruits[1]
+    centre, _ = fruit_center_and_axis(sim.data, harvested)
+    bodies = associate(centre)
+    assert bodies is not None and bodies.fruit == harvested.body
+    assert neighbour.body in bodies.neighbours
+    # The harvested fruit leaves with the cage; the neighbour swings to where it hung.
+    model, data = sim.model, sim.data
+    for handle, shift in ((harvested, np.array([0.0, 0.0, -0.6])), (neighbour, None)):
+        adr = model.jnt_qposadr[model.body(handle.body).jntadr[0]]
+        if shift is None:
+            now, _ = fruit_center_and_axis(data, handle)
+            shift = centre - now
+        data.qpos[adr : adr + 3] += shift
+    mujoco.mj_kinematics(model, data)
+    nearest = associate.nearest(centre)
+    assert nearest is not None and nearest.index == neighbour.index
+    assert associate.matched(centre) == harvested.index
+    assert associate.matched(centre + 0.01) is None
 
 
 def test_trial_seeds_are_deterministic_and_distinct() -> None:

@@ -34,7 +34,7 @@ from typing import Any, Literal
 
 import mujoco
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import UnknownNameError
 from locoharv.experiments.eval_perception import OracleDetector
@@ -63,6 +63,7 @@ from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import World, build_world
 
 __all__ = [
+    "FruitAssociator",
     "MocapLocator",
     "TrialConfig",
     "TrialRecording",
@@ -442,19 +443,48 @@ def survey_pose(
     return best[1]
 
 
-def fruit_associator(world: World, sim: Simulator) -> Any:
-    """``associate(center_W)``: the model fruit within 15 cm of an estimate, for the grasp ACM."""
+class FruitAssociator:
+    """``associate(center_W)``: the model fruit within 15 cm of an estimate, for the grasp ACM.
 
-    def associate(center_W: NDArray[np.float64]) -> FruitBodies | None:
+    It remembers the fruit each estimate was matched to when the mission used it
+    (:meth:`matched`): the truth of a trial must judge the fruit the arms went for, and after
+    the harvest that fruit is in the cage while a neighbour may hang where it hung.
+    """
+
+    def __init__(self, world: World, sim: Simulator) -> None:
+        self._world = world
+        self._sim = sim
+        self._matched: dict[tuple[float, ...], int] = {}
+
+    def nearest(self, center_W: ArrayLike) -> FruitHandle | None:
+        """The fruit whose centre is nearest ``center_W`` now, within 15 cm (else None)."""
         best, best_d = None, 0.15
-        for handle in world.fruits:
-            c, _ = fruit_center_and_axis(sim.data, handle)
-            d = float(np.linalg.norm(c - center_W))
+        for handle in self._world.fruits:
+            c, _ = fruit_center_and_axis(self._sim.data, handle)
+            d = float(np.linalg.norm(c - np.asarray(center_W, dtype=float)))
             if d < best_d:
                 best, best_d = handle, d
-        return None if best is None else fruit_bodies(world, best)
+        return best
 
-    return associate
+    def __call__(self, center_W: NDArray[np.float64]) -> FruitBodies | None:
+        best = self.nearest(center_W)
+        if best is None:
+            return None
+        self._matched.setdefault(_key(center_W), best.index)
+        return fruit_bodies(self._world, best)
+
+    def matched(self, center_W: ArrayLike) -> int | None:
+        """Index of the fruit ``center_W`` was first matched to, or None if never asked."""
+        return self._matched.get(_key(center_W))
+
+
+def _key(center_W: ArrayLike) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(center_W, dtype=float).ravel())
+
+
+def fruit_associator(world: World, sim: Simulator) -> FruitAssociator:
+    """An associator of estimates to the model's fruit (:class:`FruitAssociator`)."""
+    return FruitAssociator(world, sim)
 
 
 def fruit_bodies(world: World, target: FruitHandle) -> FruitBodies:
@@ -588,9 +618,8 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
                  "self-collision only"}
             )  # fmt: skip
         mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))
-    mission = Mission(
-        robot, planner, locator, operator, mission_config, fruit_associator(world, sim), sync
-    )
+    associate = fruit_associator(world, sim)
+    mission = Mission(robot, planner, locator, operator, mission_config, associate, sync)
     sim.state_of = lambda: mission.state.value
     result: MissionResult = mission.run(hint)
     robot.close()
@@ -599,9 +628,14 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     chosen: int | None = target_index
     record = result.attempts[-1] if result.attempts else None
     if record is not None and record.estimate is not None:
-        bodies = fruit_associator(world, sim)(record.estimate.center_W)
-        if bodies is not None:
-            chosen = next(h.index for h in world.fruits if h.body == bodies.fruit)
+        # The fruit the arms went for, as matched when the harvest was planned; now it may be
+        # in the cage, and a neighbour where it hung.
+        matched = associate.matched(record.estimate.center_W)
+        if matched is None:
+            nearest = associate.nearest(record.estimate.center_W)
+            matched = None if nearest is None else nearest.index
+        if matched is not None:
+            chosen = matched
     elif result.targets:
         chosen = _index_near(world, sim, result.targets[0].center_W, target_index)
     in_cage = False
