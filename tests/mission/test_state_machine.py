@@ -376,6 +376,35 @@ def test_out_of_workspace_prompts_and_the_retry_after_reposition_succeeds() -> N
     _assert_log_consistent(result.log)
 
 
+def test_target_near_the_ideal_but_out_of_the_arms_reach_is_not_harvested() -> None:
+    """2.8 cm beyond the ideal target (inside the 5 cm tolerance) the right arm's cage cannot
+    reach the fruit: the view is re-planned, then the operator is prompted with the reason."""
+    robot = FakeRobot()
+    X_WM = robot.body_pose() @ arm_chain("spot_arm").fk(Q_VIEW)
+    fruit = ideal_fruit_W(robot.body_pose()) + X_WM[:3, :3] @ np.array([0.028, 0.0, 0.0])
+    world = FakeWorld(robot, [fruit])
+    operator = NeverCalledOperator()
+    mission, planner = _mission(robot, world, operator=operator)
+    result = mission.run()
+    assert result.outcomes == [Outcome.OUT_OF_WORKSPACE]
+    assert _states(result.log)[:8] == [
+        "survey", "nbv", "perceive", "workspace_check", "nbv", "perceive", "workspace_check",
+        "wait",
+    ]  # fmt: skip
+    replan = [e["message"] for e in result.log if e["state"] == "nbv" and e["event"] == "enter"]
+    assert "out of the arms' reach (right_arm cannot reach its" in replan[1]
+    message = operator.prompts[0].message
+    assert message.startswith("target 0.03 m in front of the dual-arm workspace: reposition")
+    assert "right_arm cannot reach its" in message
+    assert tuple(s.name for s in PINCH_PHASE) not in planner.harvests
+    # Without the reach check the 2.8 cm is within tolerance: the harvest is planned.
+    robot = FakeRobot()
+    world = FakeWorld(robot, [fruit])
+    mission, planner = _mission(robot, world, check_reach=False)
+    mission.run()
+    assert tuple(s.name for s in PINCH_PHASE) in planner.harvests
+
+
 def test_operator_giving_up_ends_with_out_of_workspace() -> None:
     robot = FakeRobot()
     fruit = ideal_fruit_W(robot.body_pose()) + np.array([0.0, -0.2, 0.0])

@@ -12,6 +12,7 @@ from locoharv.planning.sequence import (
     SequenceConfig,
     harvest_targets,
     plan_harvest,
+    reach_problem,
 )
 from locoharv.planning.trajectory import time_parameterize
 from locoharv.robot import dual_arm_constants as dac
@@ -83,6 +84,32 @@ def test_whole_sequence_plans_at_the_ideal_fruit_pose(length) -> None:
     np.testing.assert_allclose(
         arm_chain("right_arm").position(cage_q), targets["right_arm"]["cage"].position_M, atol=1e-4
     )
+
+
+@pytest.mark.parametrize("length", [0.08, 0.12])
+def test_reach_check_agrees_with_the_planner(length) -> None:
+    """The workspace check's IK-only verdict matches planning the whole sequence (without
+    obstacles): inside the arms' common workspace both succeed, outside both name the arm."""
+    offsets = {
+        "ideal": (0.0, 0.0, 0.0),
+        "2 cm beyond": (0.025, 0.0, 0.0),  # the right arm's cage is out of reach
+        "4 cm short": (-0.04, 0.02, 0.0),  # the left arm's pre-grasp is beyond its limits
+        "3 cm below": (0.0, 0.0, -0.03),
+    }
+    verdicts = {}
+    for name, offset in offsets.items():
+        fruit = FruitTarget.hanging(np.array(dac.IDEAL_FRUIT_IN_MOUNT_M) + offset, length)
+        problem = reach_problem(fruit)
+        try:
+            plan_harvest(fruit, FOLDED, _always_valid, _straight)
+            planned = True
+        except SequenceStepError:
+            planned = False
+        assert (problem is None) == planned, (name, problem)
+        verdicts[name] = problem
+    assert verdicts["ideal"] is None and verdicts["3 cm below"] is None
+    assert verdicts["2 cm beyond"] is not None and verdicts["2 cm beyond"].startswith("right_arm")
+    assert verdicts["4 cm short"] is not None and verdicts["4 cm short"].startswith("left_arm")
 
 
 def test_unreachable_fruit_names_the_failing_step() -> None:

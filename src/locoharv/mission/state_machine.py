@@ -22,8 +22,9 @@ States and transitions (:data:`TRANSITIONS` is the whole table; any other transi
 - PERCEIVE: the locator re-localises the target from the view (nearest estimate to the last
   one, within ``match_radius_m``); nothing there: ``target_lost``.
 - WORKSPACE_CHECK: the target in the mount frame M against the ideal target
-  ``dual_arm_constants.IDEAL_FRUIT_IN_MOUNT_M``. Within ``workspace_tolerance_m``: HARVEST.
-  Outside it, the view is first re-planned from the refined estimate (``nbv_replans`` times),
+  ``dual_arm_constants.IDEAL_FRUIT_IN_MOUNT_M``. Within ``workspace_tolerance_m``, and every
+  target of the sequence within the small arms' inverse kinematics (``check_reach``): HARVEST.
+  Otherwise the view is first re-planned from the refined estimate (``nbv_replans`` times),
   then the operator is prompted with a concrete message ("target 0.31 m left of the dual-arm
   workspace: reposition the robot") and the mission WAITs for the reaction.
 - WAIT: the Spot arm returns to its rest pose and the operator reacts: repositioned or rerun
@@ -80,6 +81,7 @@ from locoharv.planning.sequence import (
     SequenceConfig,
     Step,
     fruit_below_pinch,
+    reach_problem,
 )
 from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
@@ -210,6 +212,10 @@ class MissionConfig:
             pads give), empty jaws close to 1.000 [-].
         pinch_retries: times a missed pinch is tried again, from a fresh estimate, before
             the attempt ends as a detach failure [-].
+        check_reach: the workspace check also asks the arms' inverse kinematics whether
+            every target of the sequence is reachable (``planning.sequence.reach_problem``):
+            the common workspace is far narrower than ``workspace_tolerance_m`` along some
+            directions (docs/mission.md) [-].
     """
 
     attempts_per_fruit: int = 1
@@ -237,6 +243,7 @@ class MissionConfig:
     survey_spot_arm_q: tuple[float, ...] | None = None
     pinch_closure_max: float = 0.99
     pinch_retries: int = 1
+    check_reach: bool = True
 
     def __post_init__(self) -> None:
         if self.attempts_per_fruit < 1:
@@ -651,6 +658,14 @@ class Mission:
         X_BM = _inverse(self._X_WB()) @ self._X_WM()
         return X_BM[:3, :3] @ (fruit_M.center_M - _IDEAL_M)
 
+    def _reach_problem(self) -> str | None:
+        """Why the small arms cannot reach the target from this view, or None."""
+        if not self.config.check_reach:
+            return None
+        assert self._target is not None
+        problem = reach_problem(self._to_M(self._target), self._sequence_config())
+        return None if problem is None else f"out of the arms' reach ({problem})"
+
     def _wait(self, prompt: Prompt) -> Reaction:
         assert self._record is not None
         self._record.prompts += 1
@@ -938,22 +953,26 @@ class Mission:
                     self._goto(MissionState.WORKSPACE_CHECK)
                     offset = self._workspace_offset_B()
                     distance = float(np.linalg.norm(offset))
-                    if distance <= c.workspace_tolerance_m:
+                    problem = (
+                        f"{distance * 1e3:.0f} mm from the ideal pose"
+                        if distance > c.workspace_tolerance_m
+                        else self._reach_problem()
+                    )
+                    if problem is None:
                         self._emit(
                             "in_workspace", f"target {distance * 1e3:.0f} mm from the ideal pose"
                         )
                         break
                     if replans < c.nbv_replans:
                         replans += 1
-                        self._goto(
-                            MissionState.NBV,
-                            f"target {distance * 1e3:.0f} mm from the ideal pose: "
-                            "re-planning the view",
-                        )
+                        self._goto(MissionState.NBV, f"target {problem}: re-planning the view")
                         continue
+                    message = workspace_message(offset)
+                    if distance <= c.workspace_tolerance_m:
+                        message += f" (target {problem})"
                     prompt = Prompt(
                         "workspace",
-                        workspace_message(offset),
+                        message,
                         offset,
                         (float(offset[0]), float(offset[1]), 0.0),
                         self.robot.time(),

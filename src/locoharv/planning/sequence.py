@@ -55,6 +55,7 @@ __all__ = [
     "harvest_targets",
     "plan_harvest",
     "plan_harvest_at",
+    "reach_problem",
 ]
 
 logger = logging.getLogger(__name__)
@@ -311,6 +312,57 @@ def harvest_targets(fruit: FruitTarget, config: SequenceConfig) -> dict[str, dic
             "retract": TaskTarget(retract, None),
         },
     }
+
+
+def reach_problem(fruit: FruitTarget, config: SequenceConfig | None = None) -> str | None:
+    """Why the small arms cannot reach the sequence's targets for ``fruit``, or None.
+
+    The workspace check before the harvest: each task-space target of :func:`harvest_targets`
+    must have an inverse-kinematics solution within the joint limits (collisions are the
+    planner's concern), the pre-grasp and the cage's start at any of the alternatives that
+    :func:`plan_harvest` tries. The arms' common workspace is small: a fruit 1-2 cm off the
+    ideal target can already be out of it (``docs/mission.md``, "Workspace check").
+    """
+    config = config or SequenceConfig()
+
+    def reached(arm: SmallArm, target: TaskTarget) -> bool:
+        q_ref = dac.RIGHT_ARM_LEVEL_Q if arm == "right_arm" else dac.LEFT_ARM.extended
+        problem = build_ik(
+            arm_chain(arm),
+            target.position_M,
+            np.array(q_ref),
+            target_pitch=target.pitch,
+            position_tol_m=config.reach_tolerance_m,
+            orientation_tol_rad=config.reach_tolerance_rad,
+        )
+        return solve_ik(problem).success
+
+    alternatives: dict[tuple[SmallArm, str], list[SequenceConfig]] = {
+        ("left_arm", "pregrasp"): [
+            replace(config, pregrasp_backoff_m=b)
+            for b in np.arange(
+                config.pregrasp_backoff_m, config.pregrasp_backoff_min_m - 1e-9, -0.01
+            )
+        ],
+        ("right_arm", "pre_encircle"): [
+            replace(config, pre_encircle_below_m=b)
+            for b in np.arange(
+                config.pre_encircle_below_m, config.pre_encircle_below_min_m - 1e-9, -0.005
+            )
+        ],
+    }
+    nominal = harvest_targets(fruit, config)
+    arms: tuple[SmallArm, ...] = ("left_arm", "right_arm")
+    for arm in arms:
+        for name, target in nominal[arm].items():
+            options = alternatives.get((arm, name))
+            candidates = (
+                [harvest_targets(fruit, c)[arm][name] for c in options] if options else [target]
+            )
+            if not any(reached(arm, t) for t in candidates):
+                where = np.round(target.position_M, 3).tolist()
+                return f"{arm} cannot reach its {name} target {where} m in M"
+    return None
 
 
 @dataclass(frozen=True)
