@@ -13,6 +13,7 @@ robot's kinematics and odometry). Two implementations exist:
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
@@ -26,7 +27,13 @@ from locoharv.perception.detector import Detector
 from locoharv.perception.pipeline import FruitPerception
 from locoharv.perception.pose import PoseConfig
 
-__all__ = ["CameraLocator", "FruitEstimate", "FruitLocator", "camera_model_of_frame"]
+__all__ = [
+    "PLUMB_TILT_MAX_DEG",
+    "CameraLocator",
+    "FruitEstimate",
+    "FruitLocator",
+    "camera_model_of_frame",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -34,6 +41,14 @@ logger = logging.getLogger(__name__)
 # outside this range is a partial view and the nominal length is used instead [m].
 PLAUSIBLE_LENGTH_M = (0.07, 0.14)
 NOMINAL_LENGTH_M = 0.10
+# A fruit hanging free from its peduncle hangs plumb: in the twin's orchard 72 fruit at rest
+# tilt 0.1° from the vertical (median; 0.3° at most), while the camera's OBB axis errs by 5-15°
+# (``locoharv eval perception``: 4.7° median) and by up to 90° on a partial view. Extrapolated
+# 7 cm from the centre to the pincher's grasp point, a 10° axis error puts the pincher 12 mm
+# beside the stem. An estimated axis within this angle of the vertical is taken as the
+# vertical [deg]; beyond it the fruit is taken to rest against something, and the estimate
+# stands.
+PLUMB_TILT_MAX_DEG = 30.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +120,9 @@ class CameraLocator:
         prepare: called with each frame before detection (the twin's oracle detector reads the
             frame's true segmentation here); None on hardware.
         nominal_length_m: length reported when the fruit's OBB is implausible (partial view) [m].
+        plumb_tilt_max_deg: an estimated axis within this angle of the vertical (W's +z), or
+            from an OBB of implausible length, is replaced by the vertical: the fruit hangs
+            plumb (:data:`PLUMB_TILT_MAX_DEG`); None keeps every estimated axis [deg].
     """
 
     def __init__(
@@ -114,12 +132,14 @@ class CameraLocator:
         min_confidence: float = 0.2,
         prepare: Callable[[Any], None] | None = None,
         nominal_length_m: float = NOMINAL_LENGTH_M,
+        plumb_tilt_max_deg: float | None = PLUMB_TILT_MAX_DEG,
     ) -> None:
         self.detector = detector
         self.pose_config = pose_config or PoseConfig()
         self.min_confidence = min_confidence
         self.prepare = prepare
         self.nominal_length_m = nominal_length_m
+        self.plumb_tilt_max_deg = plumb_tilt_max_deg
         self._perception: FruitPerception | None = None
         self.last_message = ""
 
@@ -148,12 +168,17 @@ class CameraLocator:
             if fruit.confidence < self.min_confidence:
                 continue
             length = float(fruit.extents_m[2])
-            if not PLAUSIBLE_LENGTH_M[0] <= length <= PLAUSIBLE_LENGTH_M[1]:
+            plausible = PLAUSIBLE_LENGTH_M[0] <= length <= PLAUSIBLE_LENGTH_M[1]
+            if not plausible:
                 length = self.nominal_length_m
             axis = np.asarray(fruit.axis_corrected_W, dtype=float)
             axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
             if axis[2] < 0:  # the peduncle is up
                 axis = -axis
+            if self.plumb_tilt_max_deg is not None and (
+                not plausible or axis[2] >= math.cos(math.radians(self.plumb_tilt_max_deg))
+            ):
+                axis = np.array([0.0, 0.0, 1.0])
             estimates.append(
                 FruitEstimate(
                     np.asarray(fruit.position_corrected_W, dtype=float),
