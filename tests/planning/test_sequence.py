@@ -86,6 +86,31 @@ def test_whole_sequence_plans_at_the_ideal_fruit_pose(length) -> None:
     )
 
 
+def test_the_right_arm_carries_the_fruit_at_the_carry_speed() -> None:
+    """With the fruit in the cage the right arm's retract and fold run at the carry speed: the
+    same path, twice the time at half speed; every other step at the servos' speed."""
+    fruit = FruitTarget.hanging(dac.IDEAL_FRUIT_IN_MOUNT_M, 0.1)
+    full = plan_harvest(
+        fruit, FOLDED, _always_valid, _straight, SequenceConfig(carry_speed_fraction=1.0)
+    )
+    half = plan_harvest(fruit, FOLDED, _always_valid, _straight, SequenceConfig())
+    assert SequenceConfig().carry_speed_fraction == 0.5
+    carried = {s.name for s in HARVEST_SEQUENCE if s.carrying}
+    assert carried == {"right_retract", "fold_right"}
+    for a, b in zip(full.steps, half.steps, strict=True):
+        if a.trajectory is None or b.trajectory is None:
+            continue
+        ratio = b.duration_s / a.duration_s
+        assert ratio == pytest.approx(2.0 if a.step.name in carried else 1.0)
+        np.testing.assert_allclose(b.trajectory.positions, a.trajectory.positions)
+        peak = np.abs(b.trajectory.velocities).max() / max(
+            np.abs(a.trajectory.velocities).max(), 1e-9
+        )
+        assert peak == pytest.approx(0.5 if a.step.name in carried else 1.0)
+    with pytest.raises(ValueError, match="carry_speed_fraction"):
+        SequenceConfig(carry_speed_fraction=0.0)
+
+
 @pytest.mark.parametrize("length", [0.08, 0.12])
 def test_reach_check_agrees_with_the_planner(length) -> None:
     """The workspace check's IK-only verdict matches planning the whole sequence (without

@@ -128,6 +128,17 @@ def test_robot_limits_from_the_constants() -> None:
     assert np.all(np.abs(spot.velocity_at(_fine(spot))) <= np.array(spot_vel) * (1 + REL_TOL))
 
 
+def test_a_slowed_trajectory_follows_the_same_path() -> None:
+    traj = time_parameterize([[0.0, 0.0], [1.0, -0.5], [1.5, 0.5]], [2.0, 2.0], [5.0, 5.0], t0=3.0)
+    slow = traj.slowed(2.0)
+    assert slow.times[0] == traj.times[0] and slow.duration == pytest.approx(2.0 * traj.duration)
+    t = traj.times[0] + np.linspace(0.0, traj.duration, 50)
+    np.testing.assert_allclose(slow.at(3.0 + 2.0 * (t - 3.0)), traj.at(t), atol=1e-12)
+    np.testing.assert_allclose(slow.velocity_at(3.0 + 2.0 * (t - 3.0)), traj.velocity_at(t) / 2.0)
+    with pytest.raises(ValueError, match=">= 1"):
+        traj.slowed(0.5)
+
+
 def test_single_waypoint_is_a_hold() -> None:
     traj = time_parameterize([[0.1, 0.2]], [1.0, 1.0], [1.0, 1.0])
     assert traj.duration == 0.0

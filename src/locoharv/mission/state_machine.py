@@ -191,7 +191,8 @@ class MissionConfig:
             swings the fruit and shakes the camera) [s].
         verify_settle_s: wait this long before checking the grasp [s].
         held_closure_max: a cage commanded closed that measures less than this close fraction
-            holds something [-] (fully closed = 1).
+            holds something [-] (fully closed = 1): the empty cage's fingertips meet at 0.87,
+            a held fruit stops them at 0.3-0.65 (the twin).
         held_distance_m: a located fruit this close to the cage's tool point moves with it [m].
         on_tree_distance_m: a located fruit this close to where it hung before the harvest is
             still on its stem [m].
@@ -232,7 +233,7 @@ class MissionConfig:
     blocked_error_rad: float = 0.15
     settle_s: float = 0.5
     verify_settle_s: float = 0.3
-    held_closure_max: float = 0.97
+    held_closure_max: float = 0.8
     held_distance_m: float = 0.1
     on_tree_distance_m: float = 0.05
     attempt_timeout_s: float = 180.0

@@ -80,6 +80,8 @@ class Step:
         concurrent: an end-effector command that is sent without waiting for it: the servo
             moves while the next steps run (opening the end effectors during the unfold,
             turning the cage to its start angle while it travels under the fruit).
+        carrying: an arm motion with the detached fruit in the cage: it runs at
+            ``SequenceConfig.carry_speed_fraction`` of the servos' speed.
     """
 
     name: str
@@ -89,6 +91,7 @@ class Step:
     value: float | None = None
     allow: tuple[Literal["pincher_peduncle", "pincher_fruit", "cage_fruit"], ...] = ()
     concurrent: bool = False
+    carrying: bool = False
 
 
 # While the pincher holds the stem, its pads may touch the fruit's neck below (a short
@@ -145,9 +148,9 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
         target="retract",
         allow=_HOLDING_BOTH,
     ),
-    Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",)),
+    Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",), carrying=True),
     Step("fold_left", arm="left_arm", target="folded", allow=("cage_fruit",)),
-    Step("fold_right", arm="right_arm", target="carry", allow=("cage_fruit",)),
+    Step("fold_right", arm="right_arm", target="carry", allow=("cage_fruit",), carrying=True),
 )
 
 
@@ -208,6 +211,11 @@ class SequenceConfig:
             2.0-2.4 mm short) harvestable.
         reach_tolerance_rad: the same for the pincher's pitch [rad]: 2° tilts the jaws' 16 mm
             height by under 0.6 mm at the stem.
+        carry_speed_fraction: the right arm's steps with the fruit in the cage (``carrying``)
+            are this much slower than the servos allow [-]. The fingers hold a detached fruit by
+            friction alone; at full speed (6.2 rad/s, 20 rad/s²) the fold swings the cage 0.2 m
+            about right_j1 at up to 0.8 g centripetal, and the twin's lab slips (2 of 50) were
+            fruit flung out there. At half speed (a quarter of that) they stayed in.
     """
 
     grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
@@ -225,6 +233,13 @@ class SequenceConfig:
     rate_hz: float = 10.0
     reach_tolerance_m: float = 0.003
     reach_tolerance_rad: float = math.radians(2.0)
+    carry_speed_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0 < self.carry_speed_fraction <= 1:
+            raise ValueError(
+                f"carry_speed_fraction must be in (0, 1], got {self.carry_speed_fraction}"
+            )
 
     def grasp_heights(self) -> tuple[float, ...]:
         """The grasp heights tried, highest first: ``grasp_above_fruit_m`` down to
@@ -568,6 +583,8 @@ def plan_harvest_at(
             traj = plan_path(arm, q[arm], goal, is_valid, dict(q))
         except LocoHarvError as exc:
             raise SequenceStepError(step.name, f"no collision-free path for {arm}: {exc}") from exc
+        if step.carrying:
+            traj = traj.slowed(1.0 / config.carry_speed_fraction)
         traj = traj.shifted(t - float(traj.times[0]))
         planned.append(
             PlannedStep(

@@ -91,6 +91,19 @@ class JointTrajectory:
         """The same motion, ``dt`` [s] later (for chaining steps on one clock)."""
         return JointTrajectory(self.joint_names, self.times + dt, self.positions, self.velocities)
 
+    def slowed(self, factor: float) -> JointTrajectory:
+        """The same path ``factor`` (≥ 1) times slower from the first knot: speeds divided by
+        ``factor``, accelerations by its square."""
+        if not factor >= 1.0:
+            raise ValueError(f"factor must be >= 1, got {factor}")
+        t0 = self.times[0]
+        return JointTrajectory(
+            self.joint_names,
+            t0 + (self.times - t0) * factor,
+            self.positions,
+            self.velocities / factor,
+        )
+
     def _segments(self, t: ArrayLike) -> tuple[NDArray[np.intp], FloatArray, FloatArray]:
         """Knot index k, normalised time s in [0, 1] and knot spacing h [s] for each t."""
         tc: FloatArray = np.clip(np.asarray(t, dtype=float), self.times[0], self.times[-1])
