@@ -78,6 +78,7 @@ class FakeRobot:
         self.x, self.y, self.yaw = 0.0, 0.0, 0.0
         self.cmd = (0.0, 0.0, 0.0)
         self.blocked_arm = blocked_arm
+        self.short_rad: dict[str, float] = {}  # arms that stop this short on their 2nd joint
         self.fruit_in_cage = False  # the world decides, the cage measures it
         # Pinches that close on the stem; a False closes the jaws on nothing.
         self.pinches: list[bool] = []
@@ -93,7 +94,7 @@ class FakeRobot:
 
     def end_effector_position(self, name: str) -> float:
         if name == "cage" and self.fruit_in_cage:
-            return min(self.ee["cage"], 0.8)  # the fingers stop on the fruit
+            return min(self.ee["cage"], 0.5)  # the fingers stop on the fruit
         if name == "pincher" and self.stem_in_jaws:
             return min(self.ee["pincher"], 0.974)  # the jaws stop on the stem
         return self.ee[name]
@@ -106,6 +107,8 @@ class FakeRobot:
             self.q[arm] = self.q[arm] + 0.3 * (goal - self.q[arm])
         else:
             self.q[arm] = goal.copy()
+            if arm in self.short_rad:
+                self.q[arm][1] -= self.short_rad[arm]
         self.t += trajectory.duration
         done = arm != self.blocked_arm
         return ExecutionReport(done, 1, trajectory.duration, 0.0, "" if done else "blocked")
@@ -524,6 +527,24 @@ def test_blocked_arm_is_a_collision_abort() -> None:
     result = mission.run()
     assert result.outcomes == [Outcome.COLLISION_ABORT]
     assert "unfold_left" in result.attempts[0].reason
+
+
+def test_a_tool_stopped_centimetres_short_of_its_target_is_a_collision_abort() -> None:
+    """0.1 rad short on right_j2 is within the joint tolerance (0.15 rad) but leaves the cage
+    about 3 cm from its target: the cage would close on nothing. Short of other targets (the
+    extended pose, the start below the fruit) the sequence goes on."""
+    robot = FakeRobot()
+    robot.short_rad["right_arm"] = 0.1
+    world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
+    mission, _ = _mission(robot, world)
+    result = mission.run()
+    assert result.outcomes == [Outcome.COLLISION_ABORT]
+    reason = result.attempts[0].reason
+    assert reason.startswith("right_encircle: right_arm's tool stopped") and "mm short" in reason
+    steps = [e["message"] for e in result.log if e["event"] == "step"]
+    assert {"pinch phase: unfold_right done", "harvest phase: right_pre_encircle done"} <= set(
+        steps
+    )
 
 
 def test_fruit_that_stays_on_its_stem_is_a_detach_failure() -> None:

@@ -118,7 +118,7 @@ def test_reach_check_agrees_with_the_planner(length) -> None:
     offsets = {
         "ideal": (0.0, 0.0, 0.0),
         "2 cm beyond": (0.025, 0.0, 0.0),  # the right arm's cage is out of reach
-        "4 cm short": (-0.04, 0.02, 0.0),  # the left arm's pre-grasp is beyond its limits
+        "5 cm short": (-0.05, 0.02, 0.0),  # the left arm's pre-grasp is beyond its limits
         "3 cm below": (0.0, 0.0, -0.03),
     }
     verdicts = {}
@@ -134,7 +134,7 @@ def test_reach_check_agrees_with_the_planner(length) -> None:
         verdicts[name] = problem
     assert verdicts["ideal"] is None and verdicts["3 cm below"] is None
     assert verdicts["2 cm beyond"] is not None and verdicts["2 cm beyond"].startswith("right_arm")
-    assert verdicts["4 cm short"] is not None and verdicts["4 cm short"].startswith("left_arm")
+    assert verdicts["5 cm short"] is not None and verdicts["5 cm short"].startswith("left_arm")
 
 
 def test_unreachable_fruit_names_the_failing_step() -> None:

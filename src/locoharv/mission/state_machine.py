@@ -181,12 +181,19 @@ class MissionConfig:
         refresh_after_s: a target estimate older than this is refreshed before the view [s].
         relocate: after the pinch, the right arm's fruit target comes from the locator
             (``locator``) or from the measured pincher position (``pinch``: the fruit hanging
-            below the pinch point); the locator must see the fruit either way.
+            plumb below the pinch point, by the planned grasp height); the locator must see
+            the fruit either way. In the orchard the locator's estimate after the pinch was
+            within 2 mm of the fruit, while the fruit hung 14-16 mm beside the pinch point
+            (the stiff pedicel below the jaws is not plumb).
         rate_hz: arm command rate [Hz] (the paper: 10 Hz).
         correct_steady_state: apply the executor's steady-state compensation.
         blocked_error_rad: an arm this far from its goal after a motion was blocked [rad]
             (servo sag is a few degrees; ``follow_with_correction`` caps its correction at
             0.06 rad).
+        blocked_distance_m: the cage whose tool point ends this far from where its encircling
+            goal puts it was blocked too [m] (the twin: stopped under a neighbour's fruit): the
+            cage's 12 mm clearance around the widest fruit and the pincher's ±19 mm pads take
+            a few millimetres of servo sag, not centimetres.
         settle_s: stand still this long after the view before perceiving (the arm's motion
             swings the fruit and shakes the camera) [s].
         verify_settle_s: wait this long before checking the grasp [s].
@@ -231,6 +238,7 @@ class MissionConfig:
     rate_hz: float = 10.0
     correct_steady_state: bool = True
     blocked_error_rad: float = 0.15
+    blocked_distance_m: float = 0.02
     settle_s: float = 0.5
     verify_settle_s: float = 0.3
     held_closure_max: float = 0.8
@@ -540,19 +548,33 @@ class Mission:
                 f"attempt took {elapsed:.0f} s (budget {self.config.attempt_timeout_s:.0f} s)",
             )
 
-    def _follow(self, arm: str, trajectory: JointTrajectory, what: str) -> None:
+    def _follow(
+        self, arm: str, trajectory: JointTrajectory, what: str, placed: bool = False
+    ) -> None:
         c = self.config
         report = follow_with_correction(
             self.robot, arm, trajectory, c.rate_hz, c.correct_steady_state, self._sag
         )
         goal = np.asarray(trajectory.positions[-1], dtype=float)
-        error = float(np.abs(goal - self.robot.joint_positions(arm)).max())
+        q = self.robot.joint_positions(arm)
+        error = float(np.abs(goal - q).max())
         if error > c.blocked_error_rad:
             raise _AttemptFailedError(
                 Outcome.COLLISION_ABORT,
                 f"{what}: {arm} stopped {math.degrees(error):.1f}° short of its goal, blocked "
                 f"({report.reason or 'tracking error'})",
             )
+        if placed and arm in SMALL_ARMS:
+            # A few degrees short on the small arms' long links can leave the tool centimetres
+            # off: the cage stopped under a neighbouring fruit closes on nothing.
+            chain = arm_chain(arm)
+            distance = float(np.linalg.norm(chain.position(goal) - chain.position(q)))
+            if distance > c.blocked_distance_m:
+                raise _AttemptFailedError(
+                    Outcome.COLLISION_ABORT,
+                    f"{what}: {arm}'s tool stopped {distance * 1e3:.0f} mm short of its goal, "
+                    f"blocked ({report.reason or 'tracking error'})",
+                )
 
     def _straight(self, arm: str, q_goal: ArrayLike) -> JointTrajectory:
         vel, acc = arm_limits(arm)
@@ -693,7 +715,8 @@ class Mission:
             self._check_timeout()
             step = planned.step
             if planned.trajectory is not None and step.arm is not None:
-                self._follow(step.arm, planned.trajectory, step.name)
+                # The cage closes where it stands (a missed pinch is caught by the pincher).
+                self._follow(step.arm, planned.trajectory, step.name, step.target == "cage")
             elif step.end_effector is not None and planned.end_effector_value is not None:
                 robot.command_end_effector(
                     step.end_effector, planned.end_effector_value, planned.duration_s

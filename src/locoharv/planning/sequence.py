@@ -176,8 +176,10 @@ class SequenceConfig:
 
     Attributes:
         grasp_above_fruit_m: pincher target above the fruit's top, on its axis [m]: the
-            preferred height (the pads' lower edges 22 mm above the fruit's shoulder, clear of
-            its neck as Spot sways).
+            preferred height. With an exact fruit pose 30 mm keeps the pads' lower edges 22 mm
+            above the fruit's top, clear of its neck as Spot sways; the camera's estimate of
+            the top errs by about 8 mm (σ), and pinches 14 mm low put the pads on the neck
+            (pull detachments), so the grasp aims 38 mm up, within the 7-12 cm peduncle.
         grasp_above_fruit_min_m: the lowest grasp tried when the pincher collides higher up
             (the pads then clear the fruit's top by 10 mm) [m].
         grasp_step_m: how much lower each further try grasps [m].
@@ -218,7 +220,7 @@ class SequenceConfig:
             fruit flung out there. At half speed (a quarter of that) they stayed in.
     """
 
-    grasp_above_fruit_m: float = dac.PEDUNCLE_GRASP_ABOVE_FRUIT_M
+    grasp_above_fruit_m: float = 0.038
     grasp_above_fruit_min_m: float = 0.018
     grasp_step_m: float = 0.004
     pregrasp_backoff_m: float = 0.08
@@ -336,7 +338,7 @@ def reach_problem(fruit: FruitTarget, config: SequenceConfig | None = None) -> s
     must have an inverse-kinematics solution within the joint limits (collisions are the
     planner's concern), the pre-grasp and the cage's start at any of the alternatives that
     :func:`plan_harvest` tries. The arms' common workspace is small: a fruit 1-2 cm off the
-    ideal target can already be out of it (``docs/mission.md``, "Workspace check").
+    ideal target can already be out of it (``docs/planning.md`` has the map).
     """
     config = config or SequenceConfig()
 
