@@ -1,7 +1,7 @@
 """The whole harvest sequence in the lab twin, physics included (scripts/dry_run_harvest.py).
 
 The fruit must come off by twist (the abscission's torsion, not its pull, reaching its threshold)
-and end up held in the cage after the arms fold. Over lab seeds 0-29 of the dry run 29 of 30 do
+and end up held in the cage after the arms fold. Over lab seeds 0-29 of the dry run all 30 do
 (docs/planning.md, "What running it in the twin taught us"); this test runs the first five, each
 of which must. The mission's success rate is `locoharv harvest`'s (README).
 """
