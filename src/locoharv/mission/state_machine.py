@@ -223,7 +223,7 @@ class MissionConfig:
         check_reach: the workspace check also asks the arms' inverse kinematics whether
             every target of the sequence is reachable (``planning.sequence.reach_problem``):
             the common workspace is far narrower than ``workspace_tolerance_m`` along some
-            directions (docs/mission.md) [-].
+            directions (docs/planning.md has the map) [-].
     """
 
     attempts_per_fruit: int = 1
@@ -265,7 +265,13 @@ class MissionConfig:
             )
         if self.relocate not in ("locator", "pinch"):
             raise ValueError(f"unknown relocate {self.relocate!r}; available: locator, pinch")
-        for name in ("workspace_tolerance_m", "match_radius_m", "rate_hz", "attempt_timeout_s"):
+        for name in (
+            "workspace_tolerance_m",
+            "match_radius_m",
+            "rate_hz",
+            "attempt_timeout_s",
+            "blocked_distance_m",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.pinch_retries < 0:
