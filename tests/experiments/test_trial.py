@@ -42,9 +42,14 @@ def test_truth_outcome_maps_the_fruit_fate() -> None:
     assert truth_outcome(Outcome.SUCCESS, [_event(FruitState.DETACHED, 3)], 0, True) is (
         Outcome.DETACH_FAILURE
     )
-    # Aborts before the grasp keep the mission's code; a fruit knocked off and lost is a slip.
+    # Aborts before the grasp keep the mission's code; a fruit knocked off and lost is a slip,
+    # whatever the last attempt's code (a retry cannot plan or find what fell).
     assert truth_outcome(Outcome.UNREACHABLE, [], 0, False) is Outcome.UNREACHABLE
     assert truth_outcome(Outcome.TARGET_LOST, [detached], 0, False) is Outcome.SLIP
+    assert truth_outcome(Outcome.PLANNING_FAILURE, [detached], 0, False) is Outcome.SLIP
+    assert truth_outcome(Outcome.COLLISION_ABORT, [detached], 0, False) is Outcome.SLIP
+    # Detached and in the cage, but the arms did not fold: the mission's code.
+    assert truth_outcome(Outcome.COLLISION_ABORT, [detached], 0, True) is Outcome.COLLISION_ABORT
 
 
 def test_truth_judges_the_fruit_the_arms_went_for() -> None:

@@ -236,6 +236,7 @@ class FakeWorld:
         self.calls = 0
         self.blind_calls: set[int] = set()  # 1-based locate() calls that see nothing
         self.detaches = True
+        self.drops = False  # a detached fruit falls out of the cage (gone from view)
         self.held: int | None = None
 
     def cage_W(self) -> NDArray[np.float64]:
@@ -254,11 +255,13 @@ class FakeWorld:
             and r.ee["cage"] == 1.0
         ):
             self.held = 0
-        r.fruit_in_cage = self.held is not None and r.ee["cage"] > 0.5
+        r.fruit_in_cage = self.held is not None and r.ee["cage"] > 0.5 and not self.drops
         if self.calls in self.blind_calls:
             return []
         out = []
         for i, p in enumerate(self.fruits):
+            if i == self.held and self.drops:
+                continue
             centre = self.cage_W() if i == self.held and r.fruit_in_cage else p
             out.append(FruitEstimate(centre, np.array([0.0, 0.0, 1.0]), 0.1, 0.9, "fake", r.t))
         return out
@@ -507,6 +510,18 @@ def test_retries_count_and_the_last_attempt_decides() -> None:
     assert _states(result.log).count("reset") == 3
     retries = [e for e in result.log if e["event"] == "enter" and e["state"] == "nbv"]
     assert [e["previous"] for e in retries] == ["survey", "reset", "reset"]
+    _assert_log_consistent(result.log)
+
+
+def test_a_fruit_that_slipped_is_not_tried_again() -> None:
+    robot = FakeRobot()
+    world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
+    world.drops = True
+    mission, _ = _mission(robot, world, attempts_per_fruit=3)
+    result = mission.run()
+    assert result.outcomes == [Outcome.SLIP]
+    assert len(result.attempts) == 1
+    assert "gone from its stem" in result.attempts[0].reason
     _assert_log_consistent(result.log)
 
 

@@ -525,8 +525,8 @@ def truth_outcome(mission: Outcome, events: list[Any], fruit: int | None, in_cag
 
     - the peduncle tore off the branch: ``peduncle_damage``;
     - the fruit detached by the twist and ends in the cage, the sequence complete: ``success``;
-    - detached but not in the cage after the sequence ran (or after the target was lost
-      because it fell): ``slip``;
+    - detached but not in the cage at the end, whatever the last attempt's own code (a fruit
+      that fell from the cage, or was knocked off, is lost): ``slip``;
     - still attached after the sequence ran: ``detach_failure``;
     - otherwise the mission's own code (an abort before the grasp: unreachable, planning
       failure, collision abort, target lost, ...).
@@ -535,12 +535,10 @@ def truth_outcome(mission: Outcome, events: list[Any], fruit: int | None, in_cag
     if any(e.kind is FruitState.PEDUNCLE_BROKEN for e in mine):
         return Outcome.PEDUNCLE_DAMAGE
     detached = any(e.kind is FruitState.DETACHED for e in mine)
-    if mission in _SEQUENCE_RAN:
-        if detached:
-            return Outcome.SUCCESS if in_cage else Outcome.SLIP
-        return Outcome.DETACH_FAILURE
-    if detached and not in_cage and mission is Outcome.TARGET_LOST:
+    if detached and not in_cage:
         return Outcome.SLIP
+    if mission in _SEQUENCE_RAN:
+        return Outcome.SUCCESS if detached else Outcome.DETACH_FAILURE
     return mission
 
 

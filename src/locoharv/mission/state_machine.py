@@ -104,6 +104,8 @@ logger = logging.getLogger(__name__)
 SMALL_ARMS = ("left_arm", "right_arm")
 ALL_ARMS = ("spot_arm", "left_arm", "right_arm")
 _IDEAL_M = np.array(dac.IDEAL_FRUIT_IN_MOUNT_M)
+# Outcomes after which a target is not attempted again.
+_FINAL = (Outcome.SUCCESS, Outcome.SLIP, Outcome.OUT_OF_WORKSPACE, Outcome.ABORTED)
 
 # The reset's fold steps, planned collision-checked by the planner like the sequence's own.
 # After a missed pinch: open, and back off to the pre-grasp the way the jaws came.
@@ -165,7 +167,8 @@ class MissionConfig:
 
     Attributes:
         attempts_per_fruit: attempts at each target before moving on (1 = the paper's single
-            attempt); a prompt answered by repositioning does not use one up [-].
+            attempt); a prompt answered by repositioning does not use one up, and a fruit that
+            slipped (gone from its stem, not in the cage) is not tried again [-].
         max_fruits: targets to harvest from the stand-off pose, at most [-].
         order: how the visible fruit are ordered: ``nearest`` (horizontal distance from the
             base), ``lowest`` (height) or ``confidence``.
@@ -959,7 +962,8 @@ class Mission:
                 )
                 outcome = self._attempt(record, entry)
                 record.end_time = self.robot.time()
-                if outcome in (Outcome.SUCCESS, Outcome.OUT_OF_WORKSPACE, Outcome.ABORTED):
+                # A slipped fruit is gone from its stem: nothing is left to try again.
+                if outcome in _FINAL:
                     break
             result.outcomes.append(outcome)
             self._record = None
