@@ -185,9 +185,9 @@ class MissionConfig:
         relocate: after the pinch, the right arm's fruit target comes from the locator
             (``locator``) or from the measured pincher position (``pinch``: the fruit hanging
             plumb below the pinch point, by the planned grasp height); the locator must see
-            the fruit either way. In the orchard the locator's estimate after the pinch was
-            within 2 mm of the fruit, while the fruit hung 14-16 mm beside the pinch point
-            (the stiff pedicel below the jaws is not plumb).
+            the fruit either way. In three traced orchard trials the locator's estimate after
+            the pinch was within 2 mm of the fruit, while the fruit hung 14-16 mm beside the
+            pinch point (the stiff pedicel below the jaws is not plumb).
         rate_hz: arm command rate [Hz] (the paper: 10 Hz).
         correct_steady_state: apply the executor's steady-state compensation.
         blocked_error_rad: an arm this far from its goal after a motion was blocked [rad]
