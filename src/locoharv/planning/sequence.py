@@ -154,6 +154,11 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
 )
 
 
+# How much closer each further try puts the pre-grasp, and how much higher the cage's start,
+# when the arm cannot reach them (plan_harvest; reach_problem tries the same) [m].
+_PREGRASP_STEP_M = 0.01
+_PRE_ENCIRCLE_STEP_M = 0.005
+
 # The left arm's steps whose targets move with the grasp height.
 _LEFT_GRASP_STEPS = frozenset(
     s.name
@@ -358,13 +363,15 @@ def reach_problem(fruit: FruitTarget, config: SequenceConfig | None = None) -> s
         ("left_arm", "pregrasp"): [
             replace(config, pregrasp_backoff_m=b)
             for b in np.arange(
-                config.pregrasp_backoff_m, config.pregrasp_backoff_min_m - 1e-9, -0.01
+                config.pregrasp_backoff_m, config.pregrasp_backoff_min_m - 1e-9, -_PREGRASP_STEP_M
             )
         ],
         ("right_arm", "pre_encircle"): [
             replace(config, pre_encircle_below_m=b)
             for b in np.arange(
-                config.pre_encircle_below_m, config.pre_encircle_below_min_m - 1e-9, -0.005
+                config.pre_encircle_below_m,
+                config.pre_encircle_below_min_m - 1e-9,
+                -_PRE_ENCIRCLE_STEP_M,
             )
         ],
     }
@@ -505,12 +512,14 @@ def plan_harvest(
                 cfg = replace(cfg, grasp_above_fruit_m=lower[0])
                 what = f"the grasp {cfg.grasp_above_fruit_m * 1e3:.0f} mm above the fruit"
             elif exc.step == "left_pregrasp" and "rejected by is_valid" not in exc.reason:
-                cfg = replace(cfg, pregrasp_backoff_m=cfg.pregrasp_backoff_m - 0.01)
+                cfg = replace(cfg, pregrasp_backoff_m=cfg.pregrasp_backoff_m - _PREGRASP_STEP_M)
                 if cfg.pregrasp_backoff_m < cfg.pregrasp_backoff_min_m - 1e-9:
                     raise first from None
                 what = f"the pre-grasp {cfg.pregrasp_backoff_m * 1e2:.0f} cm behind the stem"
             elif exc.step == "right_pre_encircle":
-                cfg = replace(cfg, pre_encircle_below_m=cfg.pre_encircle_below_m - 0.005)
+                cfg = replace(
+                    cfg, pre_encircle_below_m=cfg.pre_encircle_below_m - _PRE_ENCIRCLE_STEP_M
+                )
                 if cfg.pre_encircle_below_m < cfg.pre_encircle_below_min_m - 1e-9:
                     raise first from None
                 what = f"the cage {cfg.pre_encircle_below_m * 1e3:.0f} mm below the fruit"
