@@ -25,9 +25,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import UnknownNameError
+from locoharv.planning.spot_ik import spot_arm_ik
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
-from locoharv.robot.arms import ARMS, END_EFFECTOR_ACTUATORS, arm_joints
+from locoharv.robot.arms import ARMS, END_EFFECTOR_ACTUATORS, arm_chain, arm_joints
 from locoharv.robot.model import ROBOT_ACTUATORS
 from locoharv.sim.base import BaseMotion
 from locoharv.sim.fruit import DetachEvent, DetachmentMonitor
@@ -218,8 +219,6 @@ class Simulator:
         Spot arm motion (:meth:`release_hand`) or a base velocity command."""
         if not self.config.hold_hand:
             return
-        from locoharv.robot.arms import arm_chain
-
         q = self._target[self._spot_act]
         self._held_hand_W = self._body_X() @ arm_chain("spot_arm").fk(q)
         self._next_hold = self.time
@@ -234,8 +233,6 @@ class Simulator:
         return self._held_hand_W is not None
 
     def _track_held_hand(self) -> None:
-        from locoharv.planning.spot_ik import spot_arm_ik
-
         assert self._held_hand_W is not None
         X_WB = self._body_X()
         R = X_WB[:3, :3]
