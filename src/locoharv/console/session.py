@@ -46,9 +46,9 @@ from numpy.typing import ArrayLike, NDArray
 from locoharv.errors import UnknownNameError
 from locoharv.experiments.eval_perception import OracleDetector
 from locoharv.experiments.trial import (
+    FruitAssociator,
     MocapLocator,
     choose_target,
-    fruit_associator,
     survey_pose,
 )
 from locoharv.mapping.occupancy import VoxelOccupancy
@@ -726,7 +726,7 @@ class ConsoleSession:
             d = sim.data
             planner.set_state(d.qpos, d.mocap_pos, d.mocap_quat)
 
-        associate = fruit_associator(world, sim)
+        associate = FruitAssociator(world, sim)
 
         mission_config = replace(c.mission, max_fruits=1)
         centre, _ = fruit_center_and_axis(sim.data, world.fruits[fruit])

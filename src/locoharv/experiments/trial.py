@@ -482,11 +482,6 @@ def _key(center_W: ArrayLike) -> tuple[float, ...]:
     return tuple(float(v) for v in np.asarray(center_W, dtype=float).ravel())
 
 
-def fruit_associator(world: World, sim: Simulator) -> FruitAssociator:
-    """An associator of estimates to the model's fruit (:class:`FruitAssociator`)."""
-    return FruitAssociator(world, sim)
-
-
 def fruit_bodies(world: World, target: FruitHandle) -> FruitBodies:
     """The target's bodies for the planner, every other fruit and stem as a neighbour."""
     others = [h for h in world.fruits if h is not target]
@@ -616,7 +611,7 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
                  "self-collision only"}
             )  # fmt: skip
         mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))
-    associate = fruit_associator(world, sim)
+    associate = FruitAssociator(world, sim)
     mission = Mission(robot, planner, locator, operator, mission_config, associate, sync)
     sim.state_of = lambda: mission.state.value
     result: MissionResult = mission.run(hint)
