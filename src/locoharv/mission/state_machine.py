@@ -684,19 +684,28 @@ class Mission:
             estimate=match.to_dict(),
         )
 
-    def _workspace_offset_B(self) -> NDArray[np.float64]:
+    def _workspace_check(self) -> tuple[Prompt, str] | None:
+        """None when the target is in the dual arm's workspace; else the operator's prompt,
+        with why (too far from the ideal pose, or a target out of the arms' reach)."""
         assert self._target is not None
+        c = self.config
         fruit_M = self._to_M(self._target)
         X_BM = _inverse(self._X_WB()) @ self._X_WM()
-        return X_BM[:3, :3] @ (fruit_M.center_M - _IDEAL_M)
-
-    def _reach_problem(self) -> str | None:
-        """Why the small arms cannot reach the target from this view, or None."""
-        if not self.config.check_reach:
-            return None
-        assert self._target is not None
-        problem = reach_problem(self._to_M(self._target), self._sequence_config())
-        return None if problem is None else f"out of the arms' reach ({problem})"
+        offset = X_BM[:3, :3] @ (fruit_M.center_M - _IDEAL_M)
+        distance = float(np.linalg.norm(offset))
+        message = workspace_message(offset)
+        if distance > c.workspace_tolerance_m:
+            reason = f"{distance * 1e3:.0f} mm from the ideal pose"
+        else:
+            problem = reach_problem(fruit_M, self._sequence_config()) if c.check_reach else None
+            if problem is None:
+                self._emit("in_workspace", f"target {distance * 1e3:.0f} mm from the ideal pose")
+                return None
+            reason = f"out of the arms' reach ({problem})"
+            message += f" (target {reason})"
+        suggested = (float(offset[0]), float(offset[1]), 0.0)
+        prompt = Prompt("workspace", message, offset, suggested, self.robot.time())
+        return prompt, reason
 
     def _wait(self, prompt: Prompt) -> Reaction:
         assert self._record is not None
@@ -985,32 +994,14 @@ class Mission:
                     self._goto(MissionState.PERCEIVE)
                     self._perceive()
                     self._goto(MissionState.WORKSPACE_CHECK)
-                    offset = self._workspace_offset_B()
-                    distance = float(np.linalg.norm(offset))
-                    problem = (
-                        f"{distance * 1e3:.0f} mm from the ideal pose"
-                        if distance > c.workspace_tolerance_m
-                        else self._reach_problem()
-                    )
-                    if problem is None:
-                        self._emit(
-                            "in_workspace", f"target {distance * 1e3:.0f} mm from the ideal pose"
-                        )
+                    outside = self._workspace_check()
+                    if outside is None:
                         break
+                    prompt, reason = outside
                     if replans < c.nbv_replans:
                         replans += 1
-                        self._goto(MissionState.NBV, f"target {problem}: re-planning the view")
+                        self._goto(MissionState.NBV, f"target {reason}: re-planning the view")
                         continue
-                    message = workspace_message(offset)
-                    if distance <= c.workspace_tolerance_m:
-                        message += f" (target {problem})"
-                    prompt = Prompt(
-                        "workspace",
-                        message,
-                        offset,
-                        (float(offset[0]), float(offset[1]), 0.0),
-                        self.robot.time(),
-                    )
                 self._goto(MissionState.WAIT, prompt.message)
                 reaction = self._wait(prompt)
                 if reaction.kind == "give_up":
