@@ -36,12 +36,13 @@ def fake_config(
 
 
 def _success_probability(config: FakeConfig) -> float:
-    """Falls with wind, depth noise and the detach threshold, as the real twin should."""
+    """Falls with wind, depth noise, the detach threshold and body sway, as the real twin should."""
     p = 0.9 if config.perception == "mocap" else 0.6
     o = config.overrides
     p -= 0.05 * o.get("wind", {}).get("gust_speed_m_s", 0.0)
     p -= 0.5 * o.get("camera", {}).get("subpixel", 0.0)
     p -= 0.3 * max(0.0, o.get("fruit", {}).get("detach_torsion_nm", 0.4) - 0.4)
+    p -= 0.2 * o.get("robot", {}).get("sway_angle_deg", 0.0)
     return float(np.clip(p, 0.02, 0.98))
 
 

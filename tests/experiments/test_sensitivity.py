@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 from pathlib import Path
@@ -11,10 +12,10 @@ from fake_trial import fake_config, fake_trial
 
 from locoharv.cli import main
 from locoharv.experiments import sensitivity
-from locoharv.experiments.sensitivity import DEFAULT_AXES, SweepAxis, run_sensitivity
+from locoharv.experiments.sensitivity import DEFAULT_AXES, run_sensitivity
 from locoharv.sim.scene import load_scene
 
-AXES = tuple(SweepAxis(a.name, a.label, a.parameters, (1.0, 3.0)) for a in DEFAULT_AXES)
+AXES = tuple(dataclasses.replace(a, factors=(1.0, 3.0)) for a in DEFAULT_AXES)
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +44,14 @@ def test_points_carry_scaled_scene_values_as_overrides(swept) -> None:
     assert detach == {"fruit": {"detach_torsion_nm": pytest.approx(3 * 0.4)}}
     noise = result["axes"]["depth_noise"]["points"][0]["overrides"]
     assert noise == {"camera": {"subpixel": pytest.approx(scene.camera.subpixel)}}
+    # The sway's angle and amplitude scale together; the angle is plotted.
+    sway = result["axes"]["sway"]
+    assert sway["nominal_x"] == pytest.approx(scene.robot.sway_angle_deg)
+    assert sway["points"][1]["overrides"]["robot"] == {
+        "sway_angle_deg": pytest.approx(3 * scene.robot.sway_angle_deg),
+        "sway_amplitude_m": pytest.approx(3 * scene.robot.sway_amplitude_m),
+    }
+    assert sway["points"][1]["x"] == pytest.approx(3 * scene.robot.sway_angle_deg)
     # Each point is a harvest run of its own, with its overrides in the stored config.
     stored = json.loads((out / "wind" / "x3" / "summary.json").read_text())
     assert stored["config"]["overrides"] == hard["overrides"]

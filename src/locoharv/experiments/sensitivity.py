@@ -1,4 +1,5 @@
-"""Sensitivity of harvesting success to the detach threshold, the wind and the depth noise.
+"""Sensitivity of harvesting success to the detach threshold, the wind, the depth noise and the
+body sway.
 
 ``run_sensitivity(out)`` sweeps one physical parameter group at a time over multiples of the
 scene's own value, the others left as the scene file has them, and runs a harvest at every point
@@ -8,7 +9,11 @@ scene's own value, the others left as the scene file has them, and runs a harves
 - ``wind``: mean wind and gusts together, ``wind.mean_speed_m_s`` and ``wind.gust_speed_m_s``
   (plotted as their sum, the peak speed);
 - ``depth_noise``: the stereo subpixel error ``camera.subpixel``, to which the depth noise
-  σ(z) = z² · subpixel / (f · baseline) is proportional.
+  σ(z) = z² · subpixel / (f · baseline) is proportional;
+- ``sway``: the standing body's sway, its roll/pitch and its vertical/lateral amplitudes together,
+  ``robot.sway_angle_deg`` and ``robot.sway_amplitude_m`` (plotted as the angle). The sway is an
+  assumption of the twin (no measured value for a standing Spot, docs/parameters.md), and the
+  twin's orchard harvests are most sensitive to it (docs/planning.md), so it is swept too.
 
 The values reach the twin as scene overrides (``load_scene(scene, overrides)``) carried by the
 trial config. Every point uses the same seed, so the points differ in the swept parameter only
@@ -42,12 +47,19 @@ class SweepAxis:
         label: x-axis label, with the unit.
         parameters: dotted scene paths scaled together (``"wind.mean_speed_m_s"``).
         factors: multiples of the scene's values to run.
+        x_parameter: the index of the parameter plotted as x; ``None``: their sum (for
+            parameters in one unit, as mean and gust wind speeds).
     """
 
     name: str
     label: str
     parameters: tuple[str, ...]
     factors: tuple[float, ...]
+    x_parameter: int | None = None
+
+    def x(self, values: Sequence[float]) -> float:
+        """The plotted value of the parameters' ``values``."""
+        return float(sum(values) if self.x_parameter is None else values[self.x_parameter])
 
 
 # Factors span "much easier" to "much harder" than the nominal scene (factor 1). The detach
@@ -71,6 +83,13 @@ DEFAULT_AXES: tuple[SweepAxis, ...] = (
         "stereo subpixel error [px] (depth σ ∝)",
         ("camera.subpixel",),
         (0.5, 1.0, 2.0, 4.0, 8.0),
+    ),
+    SweepAxis(
+        "sway",
+        "body sway, roll/pitch amplitude [deg]",
+        ("robot.sway_angle_deg", "robot.sway_amplitude_m"),
+        (0.0, 0.5, 1.0, 1.5, 2.0),
+        x_parameter=0,
     ),
 )
 
@@ -127,7 +146,7 @@ def run_sensitivity(
         seed: the seed of every point.
         scene: scene name or YAML path whose values are scaled.
         perception: ``camera`` (depth noise matters) or ``mocap``.
-        axes: the sweeps (default: detach threshold, wind, depth noise).
+        axes: the sweeps (default: detach threshold, wind, depth noise, body sway).
         workers, executor, address, resume, overwrite: as for
             :func:`~locoharv.experiments.harvest.run_harvest`.
         config_fn: builds the trial config, given the scene overrides of a point.
@@ -174,7 +193,7 @@ def run_sensitivity(
             points.append(
                 {
                     "factor": factor,
-                    "x": sum(base) * factor,
+                    "x": axis.x(base) * factor,
                     "overrides": overrides,
                     **{
                         k: s[k]
@@ -185,7 +204,7 @@ def run_sensitivity(
         result["axes"][axis.name] = {
             "label": axis.label,
             "parameters": list(axis.parameters),
-            "nominal_x": sum(base),
+            "nominal_x": axis.x(base),
             "points": points,
         }
     out.mkdir(parents=True, exist_ok=True)
