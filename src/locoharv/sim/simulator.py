@@ -59,7 +59,7 @@ class SimConfig:
             and those rates are fed forward to the servos (``kv·q̇``), as an arm controller
             tracking a moving setpoint does: without it the PD servos lag the sway by
             ``kv/kp·q̇``, and the twin's held hand wandered 2-4 mm and 0.5° in the orchard
-            (0.3 mm and 0.03° with it).
+            (0.7 mm and 0.06° with it).
     """
 
     wind_period_s: float = 0.01
