@@ -54,12 +54,7 @@ class SimConfig:
             the dual arm 1-2 cm under a stem the pincher is closing on (:meth:`hold_hand`).
         hold_period_s: how often the held hand pose is re-solved against the body [s] (the
             sway is below 1 Hz; at 40 Hz each re-solve moves a joint by under 0.1°, and the
-            IK's 0.1 ms is paid 12 times less often than at every physics step). Between
-            re-solves the setpoint is extrapolated at the joint rates of the last two solves,
-            and those rates are fed forward to the servos (``kv·q̇``), as an arm controller
-            tracking a moving setpoint does: without it the PD servos lag the sway by
-            ``kv/kp·q̇``, and the twin's held hand wandered 2-4 mm and 0.5° in the orchard
-            (0.7 mm and 0.06° with it).
+            IK's 0.1 ms is paid 12 times less often than at every physics step).
     """
 
     wind_period_s: float = 0.01
@@ -95,13 +90,8 @@ class Simulator:
         self._next_wind = 0.0
         self._spot_act = np.array([self._act_index[n] for n in sc.ARM_JOINT_NAMES])
         self._body_mocap = int(m.body_mocapid[m.body("body").id])
-        self._spot_kv = np.array([ROBOT_ACTUATORS[k].kv for k in self._spot_act])
         self._held_hand_W: NDArray[np.float64] | None = None
         self._next_hold = 0.0
-        # The last held solution, its time and the joint rates between the last two [rad/s].
-        self._hold_q: NDArray[np.float64] | None = None
-        self._hold_t = 0.0
-        self._hold_rate = np.zeros(len(self._spot_act))
         self.events: list[DetachEvent] = []
         self.reset()
 
@@ -123,7 +113,7 @@ class Simulator:
         self._target = d.qpos[self._qadr].copy()
         d.ctrl[self._act_ids] = self._target
         self._next_wind = 0.0
-        self.release_hand()
+        self._held_hand_W = None
         self.detachment.reset(d)
         self.events = []
 
@@ -232,14 +222,10 @@ class Simulator:
         q = self._target[self._spot_act]
         self._held_hand_W = self._body_X() @ arm_chain("spot_arm").fk(q)
         self._next_hold = self.time
-        self._hold_q = None
-        self._hold_rate[:] = 0.0
 
     def release_hand(self) -> None:
         """Stop holding the hand in the world: the Spot arm holds its joints."""
         self._held_hand_W = None
-        self._hold_q = None
-        self._hold_rate[:] = 0.0
 
     @property
     def holding_hand(self) -> bool:
@@ -256,21 +242,9 @@ class Simulator:
         q_ref = self._target[self._spot_act]
         solutions = spot_arm_ik(X_BH, q_ref=q_ref)
         # Sway needs small corrections; a far solution would be another IK branch.
-        if not len(solutions) or float(np.abs(solutions[0] - q_ref).max()) >= 0.1:
-            self._hold_q = None
-            self._hold_rate[:] = 0.0
-            return
-        q, t = solutions[0], self.time
-        if self._hold_q is not None and t > self._hold_t:
-            self._hold_rate = (q - self._hold_q) / (t - self._hold_t)
-        self._hold_q, self._hold_t = q, t
-        self._target[self._spot_act] = q
-        self._rate[self._spot_act] = self._speed[self._spot_act]
-
-    def _extrapolate_held_hand(self) -> None:
-        """Between re-solves, move the held setpoint on at the last solves' joint rates."""
-        assert self._hold_q is not None
-        self._target[self._spot_act] = self._hold_q + self._hold_rate * (self.time - self._hold_t)
+        if len(solutions) and float(np.abs(solutions[0] - q_ref).max()) < 0.1:
+            self._target[self._spot_act] = solutions[0]
+            self._rate[self._spot_act] = self._speed[self._spot_act]
 
     def stop(self) -> None:
         """Stop the base and hold every joint where it is."""
@@ -295,14 +269,10 @@ class Simulator:
             if self._held_hand_W is not None and d.time >= self._next_hold:
                 self._track_held_hand()
                 self._next_hold = d.time + self.config.hold_period_s
-            elif self._hold_q is not None:
-                self._extrapolate_held_hand()
             ctrl = d.ctrl[self._act_ids]
             d.ctrl[self._act_ids] = ctrl + np.clip(self._target - ctrl, -max_delta, max_delta)
             if self.config.spot_arm_feedforward:
                 bias = d.qfrc_bias[self._spot_dofs]
-                if self._hold_q is not None:
-                    bias = bias + self._spot_kv * self._hold_rate
                 d.qfrc_applied[self._spot_dofs] = np.clip(
                     bias, -self._spot_effort, self._spot_effort
                 )
