@@ -619,19 +619,31 @@ def cmd_experiment_sensitivity(args: argparse.Namespace) -> int:
     _single_thread_blas()
     from rich.table import Table
 
-    from locoharv.experiments.sensitivity import run_sensitivity
+    from locoharv.experiments import sensitivity
 
     out = Path(args.out or f"runs/sensitivity-{args.seed}")
     console = _console()
+    chosen: dict[str, Any] = {}
+    if args.axes:
+        names = [a.name for a in sensitivity.DEFAULT_AXES]
+        unknown = [a for a in args.axes if a not in names]
+        if unknown:
+            console.print(
+                f"[red]error:[/red] unknown axis {', '.join(unknown)}; available: "
+                f"{', '.join(names)}"
+            )
+            return 2
+        chosen["axes"] = tuple(a for a in sensitivity.DEFAULT_AXES if a.name in args.axes)
     try:
         with _run_progress(console) as bar:
-            result = run_sensitivity(
+            result = sensitivity.run_sensitivity(
                 out,
                 args.trials,
                 args.seed,
                 scene=args.scene,
                 perception=args.perception,
                 progress=lambda point: _trial_progress(bar, point),
+                **chosen,
                 **_harvest_kwargs(args),
             )
     except KeyboardInterrupt:
@@ -696,6 +708,13 @@ def _add_experiment_parsers(sub: Any) -> None:
     p.add_argument("--scene", default="orchard", help="scene whose values are scaled")
     p.add_argument("--perception", choices=("mocap", "camera"), default="camera")
     p.add_argument("--out", default=None, help="output directory (runs/sensitivity-SEED)")
+    p.add_argument(
+        "--axes",
+        nargs="+",
+        default=None,
+        metavar="AXIS",
+        help="sweep only these: detach_torsion, wind, depth_noise, sway (default: all)",
+    )
     _add_run_options(p)
     p.set_defaults(func=cmd_experiment_sensitivity)
 

@@ -80,3 +80,18 @@ def test_cli_experiment_sensitivity(tmp_path: Path, monkeypatch, capsys) -> None
     argv = ["experiment", "sensitivity", "--trials", "2", "--out", str(tmp_path)]
     assert main([*argv, "--workers", "1"]) == 0
     assert "wind: peak wind speed" in capsys.readouterr().out
+
+
+def test_cli_sweeps_only_the_axes_asked_for(tmp_path: Path, monkeypatch, capsys) -> None:
+    monkeypatch.setattr(
+        sensitivity,
+        "run_sensitivity",
+        functools.partial(run_sensitivity, config_fn=fake_config, trial_fn=fake_trial),
+    )
+    argv = ["experiment", "sensitivity", "--trials", "2", "--out", str(tmp_path), "--workers", "1"]
+    assert main([*argv, "--axes", "sway"]) == 0
+    result = json.loads((tmp_path / "sensitivity.json").read_text())
+    assert list(result["axes"]) == ["sway"]
+    assert len(result["axes"]["sway"]["points"]) == 5
+    assert main([*argv, "--axes", "sway", "gravity"]) == 2
+    assert "unknown axis gravity; available: detach_torsion, wind" in capsys.readouterr().out
