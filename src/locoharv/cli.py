@@ -713,7 +713,7 @@ def _add_experiment_parsers(sub: Any) -> None:
         nargs="+",
         default=None,
         metavar="AXIS",
-        help="sweep only these: detach_torsion, wind, depth_noise, sway (default: all)",
+        help="sweep only the axes named (default: all; an unknown name lists them)",
     )
     _add_run_options(p)
     p.set_defaults(func=cmd_experiment_sensitivity)

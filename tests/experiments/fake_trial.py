@@ -8,6 +8,7 @@ pure function of the run's seed and its index, like the real one.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,17 @@ def fake_config(
     scene: str, perception: str, attempts: int = 1, overrides: dict | None = None
 ) -> FakeConfig:
     return FakeConfig(scene, perception, attempts, dict(overrides or {}))
+
+
+def use_fake_trials(monkeypatch: Any, module: Any, runner: str, **fixed: Any) -> None:
+    """Make the CLI's ``module.runner`` (``run_paper``, ``run_sensitivity``) run fake trials,
+    with ``fixed`` keyword arguments besides."""
+    real = getattr(module, runner)
+    monkeypatch.setattr(
+        module,
+        runner,
+        functools.partial(real, config_fn=fake_config, trial_fn=fake_trial, **fixed),
+    )
 
 
 def _success_probability(config: FakeConfig) -> float:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
 import pytest
-from fake_trial import fake_config, fake_trial
+from fake_trial import fake_config, fake_trial, use_fake_trials
 
 from locoharv.cli import main
 from locoharv.experiments import paper
@@ -34,11 +33,7 @@ def test_paper_table_runs_both_environments(tmp_path: Path) -> None:
 
 
 def test_cli_experiment_paper_prints_table_i(tmp_path: Path, monkeypatch, capsys) -> None:
-    monkeypatch.setattr(
-        paper,
-        "run_paper",
-        functools.partial(run_paper, config_fn=fake_config, trial_fn=fake_trial),
-    )
+    use_fake_trials(monkeypatch, paper, "run_paper")
     argv = ["experiment", "paper", "--trials", "2", "--out", str(tmp_path), "--workers", "1"]
     assert main(argv) == 0
     text = capsys.readouterr().out

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 from pathlib import Path
 
 import pytest
-from fake_trial import fake_config, fake_trial
+from fake_trial import fake_config, fake_trial, use_fake_trials
 
 from locoharv.cli import main
 from locoharv.experiments import sensitivity
@@ -72,22 +71,14 @@ def test_sensitivity_writes_json_and_png(swept) -> None:
 
 
 def test_cli_experiment_sensitivity(tmp_path: Path, monkeypatch, capsys) -> None:
-    monkeypatch.setattr(
-        sensitivity,
-        "run_sensitivity",
-        functools.partial(run_sensitivity, axes=AXES, config_fn=fake_config, trial_fn=fake_trial),
-    )
+    use_fake_trials(monkeypatch, sensitivity, "run_sensitivity", axes=AXES)
     argv = ["experiment", "sensitivity", "--trials", "2", "--out", str(tmp_path)]
     assert main([*argv, "--workers", "1"]) == 0
     assert "wind: peak wind speed" in capsys.readouterr().out
 
 
 def test_cli_sweeps_only_the_axes_asked_for(tmp_path: Path, monkeypatch, capsys) -> None:
-    monkeypatch.setattr(
-        sensitivity,
-        "run_sensitivity",
-        functools.partial(run_sensitivity, config_fn=fake_config, trial_fn=fake_trial),
-    )
+    use_fake_trials(monkeypatch, sensitivity, "run_sensitivity")
     argv = ["experiment", "sensitivity", "--trials", "2", "--out", str(tmp_path), "--workers", "1"]
     assert main([*argv, "--axes", "sway"]) == 0
     result = json.loads((tmp_path / "sensitivity.json").read_text())
