@@ -24,6 +24,7 @@ from locoharv.planning.collision import (
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.model import CONTYPE_ROBOT, CONTYPE_WORLD, robot_spec
+from locoharv.sim.base import base_qpos_address
 from locoharv.sim.scene import load_scene
 from locoharv.sim.world import World, build_world
 
@@ -294,7 +295,10 @@ def test_pincher_on_the_peduncle_needs_the_grasp_acm(lab: World) -> None:
     d, m = checker.data, checker.model
     jaw = d.geom_xpos[m.geom("left_jaw_pad").id].copy()  # a pad of the servo-side jaw
     grasp = d.site_xpos[m.site(fruit.grasp_site).id].copy()
-    checker.set_state(checker.qpos, mocap_pos=d.mocap_pos + (grasp - jaw))
+    qpos = checker.qpos.copy()
+    base = base_qpos_address(m)
+    qpos[base : base + 3] += grasp - jaw
+    checker.set_state(qpos)
     assert not checker.is_valid(q)
     hits = checker.contacts(q)
     assert hits and all(a in PINCHER_BODIES and b in fruit.peduncle_bodies for a, b in hits)

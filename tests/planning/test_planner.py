@@ -36,7 +36,7 @@ def _plan(seed: int):
     R, p = X_WB[:3, :3], X_WB[:3, 3]
     planner = TriManualPlanner(world.model)
     d = sim.data
-    planner.set_state(d.qpos, d.mocap_pos, d.mocap_quat)
+    planner.set_state(d.qpos)
     view = planner.plan_view(R.T @ (c_W - p), X_WB, sim.joint_positions("spot_arm"), R.T @ a_W)
     planner.checker.set_arm("spot_arm", view.nbv.q)
     X_WM = X_WB @ arm_chain("spot_arm").fk(view.nbv.q)
@@ -59,9 +59,7 @@ def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
     world, planner, view, fruit, plan = _plan(seed)
     assert planner.checker.margin_m > 0
     checker = CollisionChecker(world.model)  # exact: no clearance margin
-    checker.set_state(
-        planner.checker.qpos, planner.checker.data.mocap_pos, planner.checker.data.mocap_quat
-    )
+    checker.set_state(planner.checker.qpos)
     for arm, design in (("left_arm", dac.LEFT_ARM), ("right_arm", dac.RIGHT_ARM)):
         checker.set_arm(arm, design.folded)
     open_cage = {f"right_finger{i}": dac.CAGE_CLOSE_RANGE_RAD[0] for i in range(3)}

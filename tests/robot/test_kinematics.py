@@ -112,7 +112,7 @@ def test_jacobian_equals_mujoco(twin) -> None:
     rng = np.random.default_rng(4)
     jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
     for q in _random_q(chain, 200, rng):
-        data.qpos[:] = 0.0
+        data.qpos[:] = model.qpos0
         data.qpos[adr] = q
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)

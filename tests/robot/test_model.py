@@ -103,7 +103,7 @@ def test_servo_ranges_fit_the_lx16a(twin) -> None:
 
 def test_standing_feet_touch_the_ground(twin) -> None:
     model, data = twin
-    data.qpos[:] = 0.0
+    data.qpos[:] = model.qpos0  # the base standing at the origin, every joint at 0
     mujoco.mj_kinematics(model, data)
     _, kn = standing_leg_angles()
     assert -2.8 < kn < -0.25
@@ -122,7 +122,7 @@ def test_folded_pose_points_to_the_rear_and_clears_spot(twin) -> None:
     """(a) of the design: folded arms point backwards and touch nothing, arm stretched or ready."""
     model, data = twin
     for arm_q in (np.zeros(6), np.array(sc.ARM_READY_Q)):
-        data.qpos[:] = 0.0
+        data.qpos[:] = model.qpos0
         _set(model, data, sc.ARM_JOINT_NAMES, arm_q)
         for design in (dac.LEFT_ARM, dac.RIGHT_ARM):
             _set(model, data, design.joint_names, np.array(design.folded))

@@ -109,17 +109,17 @@ def test_disabled_wind_applies_nothing() -> None:
     assert not data.xfrc_applied.any()
 
 
-def _mocap_model() -> mujoco.MjModel:
+def _base_model() -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(
-        "<mujoco><worldbody><body name='body' mocap='true'><geom type='box' size='.1 .1 .1'/>"
-        "</body></worldbody></mujoco>"
+        "<mujoco><worldbody><body name='body'><freejoint name='base'/>"
+        "<geom type='box' size='.1 .1 .1'/></body></worldbody></mujoco>"
     )
 
 
 def test_base_follows_velocity_commands_within_limits() -> None:
     cfg = BaseConfig(sway_amplitude_m=0.0, sway_angle_deg=0.0)
     terrain = Terrain.generate(TerrainConfig(), np.random.default_rng(0))
-    base = BaseMotion(_mocap_model(), terrain, cfg, np.random.default_rng(0))
+    base = BaseMotion(_base_model(), terrain, cfg, np.random.default_rng(0))
     base.command(3.0, 0.0, 0.0)  # above the speed limit: clipped
     dt, speeds = 0.01, []
     for _ in range(500):
@@ -138,7 +138,7 @@ def test_base_follows_velocity_commands_within_limits() -> None:
 def test_base_stands_on_rough_terrain_with_small_sway() -> None:
     terrain = _rough()
     cfg = BaseConfig(sway_amplitude_m=0.004, sway_angle_deg=0.4)
-    base = BaseMotion(_mocap_model(), terrain, cfg, np.random.default_rng(0))
+    base = BaseMotion(_base_model(), terrain, cfg, np.random.default_rng(0))
     base.teleport(1.0, -0.5, 0.3)
     from locoharv.robot.spot_constants import STANDING_HEIGHT_M
 
@@ -147,3 +147,58 @@ def test_base_stands_on_rough_terrain_with_small_sway() -> None:
         ground = terrain.height_at(1.0, -0.5)
         assert abs(pos[2] - ground - STANDING_HEIGHT_M) <= cfg.sway_amplitude_m + 1e-12
         assert abs(np.linalg.norm(quat) - 1.0) < 1e-12
+
+
+def _pose_rates(base: BaseMotion, model: mujoco.MjModel, steps: int) -> tuple[np.ndarray, ...]:
+    """Step and apply ``base``; the written velocities (mean of successive samples) and the
+    midpoint rates of the written poses, linear (world) and angular (body frame)."""
+    data = mujoco.MjData(model)
+    dt = 0.002
+    poses, velocities = [], []
+    for _ in range(steps):
+        base.step(dt)
+        base.apply(data)
+        poses.append(data.qpos.copy())
+        velocities.append(data.qvel.copy())
+        data.time += dt
+    q, v = np.array(poses), np.array(velocities)
+    angular = np.zeros((len(q) - 1, 3))
+    for k in range(len(q) - 1):
+        mujoco.mju_subQuat(angular[k], q[k + 1, 3:], q[k, 3:])
+    mean_v = 0.5 * (v[1:] + v[:-1])
+    return mean_v[:, :3], (q[1:, :3] - q[:-1, :3]) / dt, mean_v[:, 3:], angular / dt
+
+
+def test_base_velocity_is_the_derivative_of_its_pose() -> None:
+    """The velocity written into the free joint is the pose's rate of change, so that MuJoCo's
+    contacts see the motion the pose makes: exactly while the body stands and sways on rough
+    ground, and to within the planar integration's half-step of acceleration while it walks
+    and turns."""
+    model = _base_model()
+    cfg = BaseConfig(sway_amplitude_m=0.006, sway_angle_deg=0.6, sway_frequency_hz=0.8)
+    standing = BaseMotion(model, _rough(), cfg, np.random.default_rng(3))
+    standing.teleport(1.0, -0.5, 0.3)
+    v, rate, w, w_rate = _pose_rates(standing, model, 1500)
+    assert np.abs(v[:, 2]).max() > 0.01 and np.abs(w[:, :2]).max() > 0.03  # it does sway
+    np.testing.assert_allclose(v, rate, atol=1e-6)
+    np.testing.assert_allclose(w, w_rate, atol=1e-6)
+
+    flat = Terrain.generate(TerrainConfig(), np.random.default_rng(0))
+    walking = BaseMotion(model, flat, cfg, np.random.default_rng(3))
+    walking.command(0.8, 0.2, 0.4)
+    v, rate, w, w_rate = _pose_rates(walking, model, 1500)
+    dt = 0.002
+    np.testing.assert_allclose(v, rate, atol=0.5 * cfg.max_accel_m_s2 * dt + 1e-6)
+    np.testing.assert_allclose(w, w_rate, atol=0.5 * cfg.max_yaw_accel_rad_s2 * dt + 1e-6)
+    assert walking.pose.x > 0.5 and abs(walking.pose.yaw) > 0.5  # it did walk and turn
+
+    with pytest.raises(ValueError, match="free joint"):
+        BaseMotion(
+            mujoco.MjModel.from_xml_string(
+                "<mujoco><worldbody><body name='body'><joint name='base' type='slide'/>"
+                "<geom size='.1'/></body></worldbody></mujoco>"
+            ),
+            flat,
+            cfg,
+            np.random.default_rng(0),
+        )

@@ -724,7 +724,7 @@ class ConsoleSession:
 
         def sync(p: HarvestPlanner) -> None:
             d = sim.data
-            planner.set_state(d.qpos, d.mocap_pos, d.mocap_quat)
+            planner.set_state(d.qpos)
 
         associate = FruitAssociator(world, sim)
 
@@ -735,7 +735,7 @@ class ConsoleSession:
         if c.scene != "lab":
             hint = TargetHint(centre, c.standoff_m, f"fruit {fruit}")
             height_B = float(centre[2] - sim.body_pose("body")[2, 3])
-            planner.set_state(sim.data.qpos, sim.data.mocap_pos, sim.data.mocap_quat)
+            planner.set_state(sim.data.qpos)
             valid = planner.checker.arm_validity("spot_arm")
             survey = survey_pose(np.array([c.standoff_m, 0.0, height_B]), valid)
             mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))

@@ -106,7 +106,7 @@ def run_plan(scene: str, seed: int, out: Path, fruit: int = 0) -> PlanReport:
 
     planner = TriManualPlanner(world.model)
     d = sim.data
-    planner.set_state(d.qpos, d.mocap_pos, d.mocap_quat)
+    planner.set_state(d.qpos)
     q_spot = sim.joint_positions("spot_arm")
     view = planner.plan_view(R_WB.T @ (c_W - p_WB), X_WB, q_spot, R_WB.T @ a_W)
     # The dual arm plans with the Spot arm at its view, the fruit expressed in the mount frame.

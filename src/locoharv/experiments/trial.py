@@ -55,6 +55,7 @@ from locoharv.planning.planner import FruitBodies, PlannerConfig, TriManualPlann
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import ARMS, arm_chain, arm_joints
 from locoharv.sim.backend import SimRobot
+from locoharv.sim.base import base_qpos_address
 from locoharv.sim.fruit import FruitHandle, FruitState, fruit_center_and_axis
 from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.mocap import MotionCapture
@@ -582,7 +583,7 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     def sync(p: HarvestPlanner) -> None:
         d = sim.data
         assert isinstance(p, TriManualPlanner)
-        p.set_state(d.qpos, d.mocap_pos, d.mocap_quat)
+        p.set_state(d.qpos)
 
     mission_config = replace(config.mission, attempts_per_fruit=config.attempts, max_fruits=1)
     hint = None
@@ -593,18 +594,18 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         # The survey pose is checked with the base where the operator will stand it (a fruit
         # beside the trunk puts the trunk or a branch in the way of some poses).
         gx, gy, yaw = standoff_goal(world.robot_start[:2], centre, config.standoff_m)
-        mocap_pos, mocap_quat = sim.data.mocap_pos.copy(), sim.data.mocap_quat.copy()
-        base = int(world.model.body("body").mocapid[0])
-        mocap_pos[base, :2] = gx, gy
-        mocap_quat[base] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        planner.set_state(sim.data.qpos, mocap_pos, mocap_quat)
+        qpos = sim.data.qpos.copy()
+        base = base_qpos_address(world.model)
+        qpos[base : base + 2] = gx, gy
+        qpos[base + 3 : base + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+        planner.set_state(qpos)
         fruit_B = np.array([config.standoff_m, 0.0, height_B])
         try:
             survey = survey_pose(fruit_B, planner.checker.arm_validity("spot_arm"))
         except ValueError:
             # Every pose meets the tree there: check self-collision only (at the start, clear
             # of trees), as an operator would aim the camera and then mind the branches.
-            planner.set_state(sim.data.qpos, sim.data.mocap_pos, sim.data.mocap_quat)
+            planner.set_state(sim.data.qpos)
             survey = survey_pose(fruit_B, planner.checker.arm_validity("spot_arm"))
             setup_log.append(
                 {"time": 0.0, "state": "setup", "event": "survey_pose",

@@ -482,27 +482,17 @@ class CollisionChecker:
             spacing,
         )
 
-    def set_state(
-        self,
-        qpos: ArrayLike,
-        mocap_pos: ArrayLike | None = None,
-        mocap_quat: ArrayLike | None = None,
-    ) -> None:
+    def set_state(self, qpos: ArrayLike) -> None:
         """Copy a live state (every joint, fruit, base pose) from the simulator's data.
 
         Args:
-            qpos: joint positions, shape ``(nq,)`` (``data.qpos``) [m, rad].
-            mocap_pos: mocap body positions, shape ``(nmocap, 3)`` [m]; ``None``: unchanged.
-            mocap_quat: mocap body orientations (w, x, y, z), shape ``(nmocap, 4)``.
+            qpos: joint positions, shape ``(nq,)`` (``data.qpos``, the base's free joint
+                included) [m, rad].
         """
         q = np.asarray(qpos, dtype=float)
         if q.shape != (self.model.nq,):
             raise ValueError(f"qpos must have shape ({self.model.nq},), got {q.shape}")
         self._qpos[:] = q
-        if mocap_pos is not None:
-            self.data.mocap_pos[:] = np.asarray(mocap_pos, dtype=float).reshape(-1, 3)
-        if mocap_quat is not None:
-            self.data.mocap_quat[:] = np.asarray(mocap_quat, dtype=float).reshape(-1, 4)
         self._refresh_environment()
 
     def set_arm(self, arm: str, q: ArrayLike) -> None:

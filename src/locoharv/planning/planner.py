@@ -128,14 +128,9 @@ class TriManualPlanner:
         )
         self._base_acm = self.checker.acm
 
-    def set_state(
-        self,
-        qpos: ArrayLike,
-        mocap_pos: ArrayLike | None = None,
-        mocap_quat: ArrayLike | None = None,
-    ) -> None:
-        """Copy the robot's and the world's current state into the checker."""
-        self.checker.set_state(np.asarray(qpos, dtype=float), mocap_pos, mocap_quat)
+    def set_state(self, qpos: ArrayLike) -> None:
+        """Copy the robot's and the world's current state (``data.qpos``) into the checker."""
+        self.checker.set_state(np.asarray(qpos, dtype=float))
 
     # ------------------------------------------------------------------ NBV
     def plan_view(

@@ -1,8 +1,9 @@
 """The MuJoCo model of LocoHarv-3, built with ``mujoco.MjSpec`` from the constants modules.
 
 The robot is added to a spec (:func:`add_robot`) so that scenes can put it into their world; the
-root body ``body`` is a mocap body, because the twin does not simulate walking: the base follows
-planar velocity commands over the terrain (docs/twin.md, "Base motion"). Everything below the
+root body ``body`` is driven kinematically, because the twin does not simulate walking: the base
+follows planar velocity commands over the terrain (docs/twin.md, "Base motion"), written into
+its free joint ``base`` as a pose *and* a velocity every step. Everything below the
 base is simulated: the Spot arm (position servos at its effort limits, with model-based gravity
 feed-forward applied by the simulator), the dual-arm mount, the left arm with its pincher and the
 right arm with its rotary cage (LX-16A position servos at 1.7 N·m per servo).
@@ -26,6 +27,7 @@ from locoharv.robot import sensor_constants as sens
 from locoharv.robot import spot_constants as sc
 
 __all__ = [
+    "BASE_JOINT",
     "CONTYPE_FRUIT",
     "CONTYPE_ROBOT",
     "CONTYPE_WORLD",
@@ -40,6 +42,15 @@ __all__ = [
 CONTYPE_WORLD = 1
 CONTYPE_ROBOT = 2
 CONTYPE_FRUIT = 4
+
+BASE_JOINT = "base"  # the free joint of the root body ``body``
+# Armature of the base's six degrees of freedom [kg, kg·m²]. The base is kinematic: Spot's own
+# controllers hold the body on its trajectory, and the simulator writes that trajectory (pose and
+# velocity) every step. A huge inertia makes the contact solver expect what the write then does,
+# the body unmoved by the arms' reactions (a light body would be pushed, the push then discarded,
+# and held contacts would creep); the arms on it move as on a mocap body, but MuJoCo's contacts
+# see the base's velocity (docs/twin.md, "Base motion").
+_BASE_ARMATURE = 1e5
 
 _ROBOT_RGBA = (0.95, 0.78, 0.1, 1.0)  # Spot yellow
 _DARK_RGBA = (0.12, 0.12, 0.12, 1.0)
@@ -473,7 +484,8 @@ def add_robot(spec: mujoco.MjSpec, pos: tuple[float, float, float] | None = None
         pos = (0.0, 0.0, sc.STANDING_HEIGHT_M)
     # Every angle in LocoHarv is in radians; MjSpec's compiler defaults to degrees.
     spec.compiler.degree = False
-    base = spec.worldbody.add_body(name="body", pos=list(pos), mocap=True)
+    base = spec.worldbody.add_body(name="body", pos=list(pos), gravcomp=1.0)
+    base.add_freejoint(name=BASE_JOINT).armature = _BASE_ARMATURE
     _geom(
         base,
         name="body_trunk",
@@ -496,6 +508,12 @@ def add_robot(spec: mujoco.MjSpec, pos: tuple[float, float, float] | None = None
         rgba=list(_DARK_RGBA),
         mass=1.2,
     )
+    # The body and legs are where Spot's controllers hold them: nothing in the world pushes them
+    # (MuJoCo never made contacts between the world and the mocap body the base used to be),
+    # while the arms and the fruit still meet them.
+    for g in base.geoms:
+        g.contype = 0
+        g.conaffinity = CONTYPE_ROBOT | CONTYPE_FRUIT
 
     wr1 = _add_spot_arm(base)
     wr1.add_site(

@@ -5,6 +5,10 @@ Walking is not simulated (docs/twin.md, "Base motion"). Like Spot's own velocity
 integrates it with acceleration limits, keeps the body at standing height above the terrain under
 it, tilts it with the local ground normal, and adds the sway of a standing quadruped's balance
 controller (a few millimetres and a fraction of a degree at about 0.5-1 Hz).
+
+The pose is written into the base's free joint together with its time derivative, so that
+MuJoCo's contacts see the body's motion (a mocap body's would move without a velocity, and a
+pincher holding a stem while the body sways would slide along it without friction noticing).
 """
 
 from __future__ import annotations
@@ -17,9 +21,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from locoharv.robot import spot_constants as sc
+from locoharv.robot.model import BASE_JOINT
 from locoharv.sim.terrain import Terrain
 
-__all__ = ["BaseConfig", "BaseMotion", "BasePose", "rot_z"]
+__all__ = ["BaseConfig", "BaseMotion", "BasePose", "base_qpos_address", "rot_z"]
+
+# Half-step of the central differences that give the base's velocity [s]: their relative error,
+# about (ωh)²/6, is under 1e-7 for the sway's fastest component (1.3 × 0.8 Hz).
+_DERIVATIVE_STEP_S = 1e-4
 
 
 @dataclass(frozen=True)
@@ -106,16 +115,18 @@ def rot_z(a: float) -> NDArray[np.float64]:
 
 
 class BaseMotion:
-    """Integrates base velocity commands and writes the mocap pose of the ``body``."""
+    """Integrates base velocity commands and writes the pose and velocity of the ``body``."""
 
     def __init__(
         self, model: mujoco.MjModel, terrain: Terrain, config: BaseConfig, rng: np.random.Generator
     ) -> None:
         self.config = config
         self.terrain = terrain
-        self._mocap = int(model.body_mocapid[model.body("body").id])
-        if self._mocap < 0:
-            raise ValueError("the robot's base body must be a mocap body")
+        joint = model.joint(BASE_JOINT)
+        if int(model.jnt_type[joint.id]) != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError(f"the robot's base joint {BASE_JOINT!r} must be a free joint")
+        self._qadr = int(model.jnt_qposadr[joint.id])
+        self._vadr = int(model.jnt_dofadr[joint.id])
         x, y = config.start_xy_m
         self.pose = BasePose(x, y, math.radians(config.start_yaw_deg))
         self._command = np.zeros(3)
@@ -174,18 +185,35 @@ class BaseMotion:
 
     def world_pose(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Base position [m] and quaternion (w, x, y, z) at time ``t`` [s], sway included."""
+        return self._pose(t, self.pose.x, self.pose.y, self.pose.yaw)
+
+    def world_velocity(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The base's linear velocity in the world [m/s] and angular velocity in the body frame
+        [rad/s] at time ``t`` [s]: the time derivative of :meth:`world_pose`, the planar motion
+        extrapolated along its velocity (central differences)."""
+        p, h = self.pose, _DERIVATIVE_STEP_S
+        c, s = math.cos(p.yaw), math.sin(p.yaw)
+        vx, vy = c * p.vx - s * p.vy, s * p.vx + c * p.vy
+        pos_a, quat_a = self._pose(t + h, p.x + vx * h, p.y + vy * h, p.yaw + p.wz * h)
+        pos_b, quat_b = self._pose(t - h, p.x - vx * h, p.y - vy * h, p.yaw - p.wz * h)
+        omega = np.zeros(3)
+        mujoco.mju_subQuat(omega, quat_a, quat_b)  # body-frame rotation from b to a
+        return (pos_a - pos_b) / (2.0 * h), omega / (2.0 * h)
+
+    def _pose(
+        self, t: float, x: float, y: float, yaw: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         cfg = self.config
-        p = self.pose
         w = 2.0 * math.pi * cfg.sway_frequency_hz
         ph = self._phase
         amp, ang = cfg.sway_amplitude_m, math.radians(cfg.sway_angle_deg)
-        ground, roll, pitch, left = self._ground(p.x, p.y, p.yaw)
+        ground, roll, pitch, left = self._ground(x, y, yaw)
         roll += ang * math.sin(w * t + ph[0])
         pitch += ang * math.sin(0.83 * w * t + ph[1])
         z = ground + sc.STANDING_HEIGHT_M + amp * math.sin(1.3 * w * t + ph[2])
         lateral = amp * math.sin(w * t + ph[3])
-        pos = np.array([p.x, p.y, z]) + lateral * left
-        return pos, _quat_from_rpy(roll, pitch, p.yaw)
+        pos = np.array([x, y, z]) + lateral * left
+        return pos, _quat_from_rpy(roll, pitch, yaw)
 
     def _ground(
         self, x: float, y: float, yaw: float
@@ -205,7 +233,22 @@ class BaseMotion:
         return self._ground_value
 
     def apply(self, data: mujoco.MjData) -> None:
-        """Write the base pose at ``data.time`` into the mocap arrays."""
-        pos, quat = self.world_pose(data.time)
-        data.mocap_pos[self._mocap] = pos
-        data.mocap_quat[self._mocap] = quat
+        """Write the base pose and velocity at ``data.time`` into the free joint."""
+        t = data.time
+        pos, quat = self.world_pose(t)
+        v, omega = self.world_velocity(t)
+        q, u = self._qadr, self._vadr
+        data.qpos[q : q + 3] = pos
+        data.qpos[q + 3 : q + 7] = quat
+        data.qvel[u : u + 3] = v
+        data.qvel[u + 3 : u + 6] = omega
+
+    def body_pose(self, data: mujoco.MjData) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The base's current position [m] and quaternion (w, x, y, z), from ``data.qpos``."""
+        q = self._qadr
+        return data.qpos[q : q + 3].copy(), data.qpos[q + 3 : q + 7].copy()
+
+
+def base_qpos_address(model: mujoco.MjModel) -> int:
+    """Index in ``qpos`` of the base's free joint: position (3) then quaternion (4)."""
+    return int(model.jnt_qposadr[model.joint(BASE_JOINT).id])

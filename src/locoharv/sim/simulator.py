@@ -2,7 +2,8 @@
 
 One :class:`Simulator` owns the ``MjData`` of a :class:`~locoharv.sim.world.World` and steps it:
 
-1. the base mocap pose follows the integrated velocity command over the terrain (with sway);
+1. the base pose and velocity follow the integrated velocity command over the terrain (with
+   sway);
 2. every servo's setpoint moves towards its target no faster than the servo's speed limit
    (LX-16A: ≈ 6.2 rad/s at 7 V; Spot arm: 10 rad/s), the MuJoCo position actuator then tracks
    the setpoint within its torque limit;
@@ -89,7 +90,6 @@ class Simulator:
         self._spot_effort = np.array([j.effort for j in sc.ARM_JOINTS])
         self._next_wind = 0.0
         self._spot_act = np.array([self._act_index[n] for n in sc.ARM_JOINT_NAMES])
-        self._body_mocap = int(m.body_mocapid[m.body("body").id])
         self._held_hand_W: NDArray[np.float64] | None = None
         self._next_hold = 0.0
         self.events: list[DetachEvent] = []
@@ -205,12 +205,12 @@ class Simulator:
             self.release_hand()
 
     def _body_X(self) -> NDArray[np.float64]:
-        d = self.data
+        pos, quat = self.base.body_pose(self.data)
         X = np.eye(4)
         R = np.zeros(9)
-        mujoco.mju_quat2Mat(R, d.mocap_quat[self._body_mocap])
+        mujoco.mju_quat2Mat(R, quat)
         X[:3, :3] = R.reshape(3, 3)
-        X[:3, 3] = d.mocap_pos[self._body_mocap]
+        X[:3, 3] = pos
         return X
 
     def hold_hand(self) -> None:
