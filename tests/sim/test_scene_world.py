@@ -13,6 +13,7 @@ from locoharv.errors import ConfigError, UnknownNameError
 from locoharv.robot.arms import ARMS
 from locoharv.sim.scene import available_scenes, load_scene, scene_path
 from locoharv.sim.simulator import Simulator
+from locoharv.sim.wind import AIR_DENSITY_KG_M3, FOLIAGE_DRAG_COEFFICIENT
 from locoharv.sim.world import build_world
 
 
@@ -110,6 +111,33 @@ def test_orchard_has_trees_fruit_leaves_and_wind() -> None:
     lo, hi = world.scene.fruit.mass_kg
     for f in world.fruits:
         assert lo <= f.mass_kg <= hi
+
+
+def test_wind_on_the_shoots_leaves_bends_the_shoot() -> None:
+    """A steady wind moves each fruit's shoot tip downwind; the shoot's leaves add their drag,
+    ½ρC_dAv², over the shoot's stiffness (the fruit's own drag moves it in both worlds)."""
+    speed = 10.0
+    wind = {"enabled": True, "mean_speed_m_s": speed, "gust_speed_m_s": 0.0}
+    wind["lateral_fraction"] = 0.0
+    moved = {}
+    for area in (0.0, 0.02):
+        scene = load_scene("orchard", {"wind": wind, "fruit": {"shoot_leaf_area_m2": area}})
+        world = build_world(scene, 2)
+        shoots = [b for b in world.wind_bodies if b.body.endswith("_shoot")]
+        assert len(shoots) == (len(world.fruits) if area > 0 else 0)
+        assert all(
+            b.area_m2 == area and b.drag_coefficient == FOLIAGE_DRAG_COEFFICIENT for b in shoots
+        )
+        sim = Simulator(world)
+        fruit = world.fruits[0]
+        site = sim.model.site(fruit.anchor_site).id
+        start = sim.data.site_xpos[site].copy()
+        sim.step(3.0)
+        moved[area] = float((sim.data.site_xpos[site] - start) @ sim.wind.direction)
+    k = load_scene("orchard").fruit.shoot_stiffness_n_m
+    leaves = 0.5 * AIR_DENSITY_KG_M3 * FOLIAGE_DRAG_COEFFICIENT * 0.02 * speed**2
+    assert moved[0.0] > 0
+    assert moved[0.02] - moved[0.0] == pytest.approx(leaves / k, rel=0.2)
 
 
 @pytest.mark.parametrize("spacing", [0.18, 0.4])

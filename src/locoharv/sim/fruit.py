@@ -163,6 +163,9 @@ class FruitConfig:
             at its anchor at rest, and damped like the stem (c = k·t_r). A cantilever's tip
             stiffness is 3EI/L³; the orchard's value and its derivation are in
             ``docs/fruit.md`` ("The fruiting shoot").
+        shoot_leaf_area_m2: area of the leaves the fruiting shoot carries, which the wind
+            pushes on at the shoot's tip with foliage drag [m²]; used with a finite
+            ``shoot_stiffness_n_m`` only (0: the wind moves the fruit alone).
         filter_time_s: time constant of the first-order low-pass on the loads [s]; rejects the
             one-step impulse spikes of contacts (a 2 ms spike is attenuated ~10×).
         colour_rgba: two RGBA colours; each fruit gets a uniform random blend of them (Hass:
@@ -185,6 +188,7 @@ class FruitConfig:
     branch_break_pull_n: float = 25.0
     branch_break_torsion_nm: float = 1.2
     shoot_stiffness_n_m: float = math.inf
+    shoot_leaf_area_m2: float = 0.0
     filter_time_s: float = 0.02
     colour_rgba: tuple[tuple[float, float, float, float], tuple[float, float, float, float]] = (
         (0.17, 0.27, 0.09, 1.0),
@@ -214,7 +218,7 @@ class FruitConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"fruit.{name}: expected > 0, got {getattr(self, name)}")
-        for name in ("retardation_time_s", "filter_time_s"):
+        for name in ("retardation_time_s", "filter_time_s", "shoot_leaf_area_m2"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"fruit.{name}: expected >= 0, got {getattr(self, name)}")
         if not 0 < self.pedicel_length_m < self.peduncle_length_m[0]:
@@ -254,6 +258,8 @@ class FruitHandle:
         grasp_body: the peduncle segment that carries ``grasp_site``.
         anchor_site: site on the parent body at the branch junction.
         rgba: the fruit's colour.
+        shoot_body: the fruiting shoot's tip body, or None where the peduncle hangs from the
+            parent itself (``FruitConfig.shoot_stiffness_n_m`` infinite).
     """
 
     index: int
@@ -273,6 +279,7 @@ class FruitHandle:
     grasp_body: str
     anchor_site: str
     rgba: tuple[float, float, float, float]
+    shoot_body: str | None = None
 
     @property
     def frontal_area_m2(self) -> float:
@@ -648,6 +655,7 @@ def add_fruit(
         grasp_body=grasp_body,
         anchor_site=f"{name}_anchor",
         rgba=s.rgba,
+        shoot_body=None if shoot_z is None else f"{name}_shoot",
     )
 
 

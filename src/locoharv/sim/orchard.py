@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from locoharv.robot.model import CONTYPE_ROBOT, CONTYPE_WORLD
 from locoharv.sim.terrain import Terrain
-from locoharv.sim.wind import WindBody
+from locoharv.sim.wind import FOLIAGE_DRAG_COEFFICIENT, WindBody
 
 __all__ = ["TreeConfig", "TreeInfo", "add_tree"]
 
@@ -31,7 +31,6 @@ logger = logging.getLogger(__name__)
 _BARK_RGBA = (0.36, 0.25, 0.16, 1.0)
 # Leaf clusters are porous: their drag area is this fraction of the ellipsoid's frontal area.
 _FOLIAGE_POROSITY = 0.5
-_FOLIAGE_DRAG_COEFFICIENT = 0.4  # Vollsinger et al. 2005, broadleaf crowns 0.3-0.6
 _FOLIAGE_DENSITY_KG_M3 = 25.0  # leaves + twigs per bulk volume of a cluster (light, airy)
 # Ball-joint stiffness [N·m/rad] and damping [N·m·s/rad] of a leaf cluster's twig: a 0.1 kg
 # cluster on a 0.15 m twig sags about 3° under gravity and sways at 2-3 Hz.
@@ -223,7 +222,7 @@ def add_tree(
             g.mass = _FOLIAGE_DENSITY_KG_M3 * volume
             leaf_bodies.append(leaf_name)
             area = math.pi * float(radii[0] * radii[2]) * _FOLIAGE_POROSITY
-            wind_bodies.append(WindBody(leaf_name, area, _FOLIAGE_DRAG_COEFFICIENT))
+            wind_bodies.append(WindBody(leaf_name, area, FOLIAGE_DRAG_COEFFICIENT))
 
     info = TreeInfo(name, base, anchors + base, tuple(leaf_bodies), tuple(wind_bodies))
     return tree, info

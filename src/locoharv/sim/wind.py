@@ -27,9 +27,17 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["AIR_DENSITY_KG_M3", "WindBody", "WindConfig", "WindField", "drag_force"]
+__all__ = [
+    "AIR_DENSITY_KG_M3",
+    "FOLIAGE_DRAG_COEFFICIENT",
+    "WindBody",
+    "WindConfig",
+    "WindField",
+    "drag_force",
+]
 
 AIR_DENSITY_KG_M3 = 1.2  # ISA, 20 °C, sea level
+FOLIAGE_DRAG_COEFFICIENT = 0.4  # Vollsinger et al. 2005, broadleaf crowns 0.3-0.6
 
 
 @dataclass(frozen=True)

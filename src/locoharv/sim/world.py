@@ -22,7 +22,7 @@ from locoharv.sim.lab import add_frame, add_room
 from locoharv.sim.orchard import TreeInfo, add_tree
 from locoharv.sim.scene import SceneConfig
 from locoharv.sim.terrain import Terrain, add_terrain
-from locoharv.sim.wind import WindBody
+from locoharv.sim.wind import FOLIAGE_DRAG_COEFFICIENT, WindBody
 
 __all__ = ["FRUIT_DRAG_COEFFICIENT", "World", "build_world"]
 
@@ -165,6 +165,10 @@ def build_world(scene: SceneConfig, seed: int) -> World:
         fruits.append(handle)
         area = math.pi * 0.25 * handle.width_m * handle.length_m
         wind_bodies.append(WindBody(handle.body, area, FRUIT_DRAG_COEFFICIENT))
+        leaves = scene.fruit.shoot_leaf_area_m2
+        if handle.shoot_body is not None and leaves > 0:
+            # The shoot's leaves: the wind bends the shoot, and the stem's junction moves.
+            wind_bodies.append(WindBody(handle.shoot_body, leaves, FOLIAGE_DRAG_COEFFICIENT))
 
     x0, y0 = scene.robot.start_xy_m
     yaw0 = math.radians(scene.robot.start_yaw_deg)

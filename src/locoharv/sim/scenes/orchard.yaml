@@ -54,6 +54,11 @@ fruit:
   # long (assumed; no measurement on Hass shoots at hand): 116 N/m, a 2 cm sag under a 0.25 kg
   # fruit. docs/fruit.md ("The fruiting shoot").
   shoot_stiffness_n_m: 115.0
+  # The shoot's leaves take the wind at its tip. Avocado leaf blades are 10-20 cm by 2.5-7.5 cm
+  # (Virginia Tech Dendrology, Persea americana), an ellipse of about 60 cm²; a fruiting shoot
+  # keeps about six (assumed): 0.036 m² one side, half of it facing the wind at random
+  # orientations. Foliage drag coefficient 0.4 (sim/wind.py).
+  shoot_leaf_area_m2: 0.02
 
 wind:
   enabled: true
