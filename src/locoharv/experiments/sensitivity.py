@@ -72,7 +72,8 @@ class SweepAxis:
         return float(sum(values) if self.x_parameter is None else values[self.x_parameter])
 
 
-# Factors span "much easier" to "much harder" than the nominal scene (factor 1). The detach
+# Factors span "much easier" to "much harder" than the nominal scene (factor 1); the depth noise
+# reaches 32 × (σ = 3 cm per pixel at 0.5 m): the pose pipeline averaged 8 × away. The detach
 # threshold stops at 2.5 × 0.4 = 1.0 N·m, below the branch junction's 1.2 N·m, beyond which the
 # branch rather than the abscission layer would break (docs/fruit.md).
 DEFAULT_AXES: tuple[SweepAxis, ...] = (
@@ -92,7 +93,8 @@ DEFAULT_AXES: tuple[SweepAxis, ...] = (
         "depth_noise",
         "stereo subpixel error [px] (depth σ ∝)",
         ("camera.subpixel",),
-        (0.5, 1.0, 2.0, 4.0, 8.0),
+        (0.5, 1.0, 4.0, 16.0, 32.0),
+        log_x=True,
     ),
     SweepAxis(
         "sway",

@@ -26,10 +26,6 @@ from locoharv.sim.terrain import Terrain
 
 __all__ = ["BaseConfig", "BaseMotion", "BasePose", "base_qpos_address", "rot_z"]
 
-# Half-step of the central differences that give the base's velocity [s]: their relative error,
-# about (ωh)²/6, is under 1e-7 for the sway's fastest component (1.3 × 0.8 Hz).
-_DERIVATIVE_STEP_S = 1e-4
-
 
 @dataclass(frozen=True)
 class BaseConfig:
@@ -138,6 +134,7 @@ class BaseMotion:
             0.0,
             np.zeros(3),
         )
+        self._ground_normal = np.array([0.0, 0.0, 1.0])
 
     def command(self, vx: float, vy: float, wz: float) -> None:
         """Set the body-frame velocity command: forward, left [m/s] and yaw rate [rad/s]."""
@@ -189,16 +186,39 @@ class BaseMotion:
 
     def world_velocity(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The base's linear velocity in the world [m/s] and angular velocity in the body frame
-        [rad/s] at time ``t`` [s]: the time derivative of :meth:`world_pose`, the planar motion
-        extrapolated along its velocity (central differences)."""
-        p, h = self.pose, _DERIVATIVE_STEP_S
+        [rad/s] at time ``t`` [s]: the time derivative of :meth:`world_pose`, in closed form.
+        While the body walks, the rate at which the ground's tilt changes under it is left out
+        (it stands still while the arms work, when contacts matter)."""
+        cfg, p = self.config, self.pose
+        w = 2.0 * math.pi * cfg.sway_frequency_hz
+        ph = self._phase
+        amp, ang = cfg.sway_amplitude_m, math.radians(cfg.sway_angle_deg)
+        _, roll, pitch, left = self._ground(p.x, p.y, p.yaw)
+        normal = self._ground_normal
+        roll += ang * math.sin(w * t + ph[0])
+        pitch += ang * math.sin(0.83 * w * t + ph[1])
+        droll = ang * w * math.cos(w * t + ph[0])
+        dpitch = ang * 0.83 * w * math.cos(0.83 * w * t + ph[1])
         c, s = math.cos(p.yaw), math.sin(p.yaw)
         vx, vy = c * p.vx - s * p.vy, s * p.vx + c * p.vy
-        pos_a, quat_a = self._pose(t + h, p.x + vx * h, p.y + vy * h, p.yaw + p.wz * h)
-        pos_b, quat_b = self._pose(t - h, p.x - vx * h, p.y - vy * h, p.yaw - p.wz * h)
-        omega = np.zeros(3)
-        mujoco.mju_subQuat(omega, quat_a, quat_b)  # body-frame rotation from b to a
-        return (pos_a - pos_b) / (2.0 * h), omega / (2.0 * h)
+        # Ground height along the path: dh/dt = ∇h · v, with ∇h = −(n_x, n_y) / n_z.
+        dground = -(float(normal[0]) * vx + float(normal[1]) * vy) / float(normal[2])
+        dz = dground + amp * 1.3 * w * math.cos(1.3 * w * t + ph[2])
+        lateral = amp * math.sin(w * t + ph[3])
+        dlateral = amp * w * math.cos(w * t + ph[3])
+        fwd = np.array([c, s, 0.0])
+        v = np.array([vx, vy, dz]) + dlateral * left - lateral * p.wz * fwd
+        # Body rates of R = Rz(yaw) Ry(pitch) Rx(roll) (ZYX Euler angle kinematics).
+        sr, cr = math.sin(roll), math.cos(roll)
+        sp, cp = math.sin(pitch), math.cos(pitch)
+        omega = np.array(
+            [
+                droll - p.wz * sp,
+                dpitch * cr + p.wz * cp * sr,
+                -dpitch * sr + p.wz * cp * cr,
+            ]
+        )
+        return v, omega
 
     def _pose(
         self, t: float, x: float, y: float, yaw: float
@@ -229,6 +249,7 @@ class BaseMotion:
             pitch = -math.atan2(float(normal @ fwd), float(normal[2]))
             roll = math.atan2(float(normal @ left), float(normal[2]))
             self._ground_value = (self.terrain.height_at(x, y), roll, pitch, left)
+            self._ground_normal = normal
             self._ground_key = key
         return self._ground_value
 
