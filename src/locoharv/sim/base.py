@@ -182,7 +182,18 @@ class BaseMotion:
 
     def world_pose(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Base position [m] and quaternion (w, x, y, z) at time ``t`` [s], sway included."""
-        return self._pose(t, self.pose.x, self.pose.y, self.pose.yaw)
+        cfg = self.config
+        p = self.pose
+        w = 2.0 * math.pi * cfg.sway_frequency_hz
+        ph = self._phase
+        amp, ang = cfg.sway_amplitude_m, math.radians(cfg.sway_angle_deg)
+        ground, roll, pitch, left = self._ground(p.x, p.y, p.yaw)
+        roll += ang * math.sin(w * t + ph[0])
+        pitch += ang * math.sin(0.83 * w * t + ph[1])
+        z = ground + sc.STANDING_HEIGHT_M + amp * math.sin(1.3 * w * t + ph[2])
+        lateral = amp * math.sin(w * t + ph[3])
+        pos = np.array([p.x, p.y, z]) + lateral * left
+        return pos, _quat_from_rpy(roll, pitch, p.yaw)
 
     def world_velocity(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The base's linear velocity in the world [m/s] and angular velocity in the body frame
@@ -219,21 +230,6 @@ class BaseMotion:
             ]
         )
         return v, omega
-
-    def _pose(
-        self, t: float, x: float, y: float, yaw: float
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        cfg = self.config
-        w = 2.0 * math.pi * cfg.sway_frequency_hz
-        ph = self._phase
-        amp, ang = cfg.sway_amplitude_m, math.radians(cfg.sway_angle_deg)
-        ground, roll, pitch, left = self._ground(x, y, yaw)
-        roll += ang * math.sin(w * t + ph[0])
-        pitch += ang * math.sin(0.83 * w * t + ph[1])
-        z = ground + sc.STANDING_HEIGHT_M + amp * math.sin(1.3 * w * t + ph[2])
-        lateral = amp * math.sin(w * t + ph[3])
-        pos = np.array([x, y, z]) + lateral * left
-        return pos, _quat_from_rpy(roll, pitch, yaw)
 
     def _ground(
         self, x: float, y: float, yaw: float

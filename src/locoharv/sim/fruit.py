@@ -163,8 +163,8 @@ class FruitConfig:
             at its anchor at rest, and damped like the stem (c = k·t_r). A cantilever's tip
             stiffness is 3EI/L³; the orchard's value and its derivation are in
             ``docs/fruit.md`` ("The fruiting shoot").
-        shoot_leaf_area_m2: area of the leaves the fruiting shoot carries, which the wind
-            pushes on at the shoot's tip with foliage drag [m²]; used with a finite
+        shoot_leaf_area_m2: area of the fruiting shoot's leaves facing the wind, which
+            pushes on them at the shoot's tip with foliage drag [m²]; used with a finite
             ``shoot_stiffness_n_m`` only (0: the wind moves the fruit alone).
         filter_time_s: time constant of the first-order low-pass on the loads [s]; rejects the
             one-step impulse spikes of contacts (a 2 ms spike is attenuated ~10×).
