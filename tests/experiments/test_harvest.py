@@ -163,12 +163,23 @@ def test_ray_executor_gives_the_same_results(tmp_path: Path) -> None:
     # Ray workers import the fake trial by module path: give them this folder.
     here = str(Path(__file__).resolve().parent)
     path = os.pathsep.join([here, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        logging_level="ERROR",
-        runtime_env={"env_vars": {"PYTHONPATH": path}},
-    )
+    options = {
+        "num_cpus": 2,
+        "include_dashboard": False,
+        "logging_level": "ERROR",
+        "runtime_env": {"env_vars": {"PYTHONPATH": path}},
+    }
+    # Ray waits a fixed 30 s for its raylet to register; on this 2-core machine that has run
+    # out now and then in CI (the raylet did not come up; the run is otherwise fine), so the
+    # test starts Ray again, up to three times, before it fails.
+    for attempt in range(3):
+        try:
+            ray.init(**options)
+            break
+        except Exception as exc:
+            ray.shutdown()
+            if "timed out during startup" not in str(exc) or attempt == 2:
+                raise
     try:
         on_ray = _run(tmp_path / "ray", executor="ray")
         assert ray.is_initialized()  # the runner leaves an instance it did not start running
