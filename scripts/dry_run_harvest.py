@@ -44,9 +44,9 @@ from locoharv.planning.sequence import (
     SequenceConfig,
     plan_harvest,
 )
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_joints
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 from locoharv.sim import Simulator, build_world, fruit_center_and_axis, load_scene
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import FruitHandle, FruitState

@@ -22,7 +22,7 @@ from locoharv.drivers.lx16a_bus import (
 )
 from locoharv.drivers.lx16a_emulator import Lx16aEmulator, VirtualServo, serve
 from locoharv.errors import ConfigError, ServoFaultError
-from locoharv.planning.trajectory import time_parameterize
+from locoharv.robot.trajectory import time_parameterize
 
 SERVOS_YAML = Path(__file__).resolve().parents[2] / "examples" / "servos.yaml"
 CONFIG = load_servo_config(SERVOS_YAML)

@@ -22,8 +22,8 @@ from locoharv.drivers.spot import (
     velocity_command,
 )
 from locoharv.drivers.spot_emulator import SpotEmulator
-from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot.spot_constants import ARM_JOINT_NAMES
+from locoharv.robot.trajectory import JointTrajectory
 
 _FIELDS = ("sh0", "sh1", "el0", "el1", "wr0", "wr1")
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from locoharv.mission.execution import follow_with_correction
-from locoharv.mission.robot import ExecutionReport
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot.arms import arm_joints
+from locoharv.robot.interface import ExecutionReport
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 SAG = np.array([0.0, -0.03, -0.01, 0.0])  # a proportional servo settles this short [rad]
 

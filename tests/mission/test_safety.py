@@ -13,10 +13,10 @@ import pytest
 from numpy.typing import NDArray
 
 from locoharv.errors import UnknownNameError
-from locoharv.mission.robot import ExecutionReport, Robot
 from locoharv.mission.safety import EStopError, SafeRobot, SafetyLimits
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
+from locoharv.robot.interface import ExecutionReport, Robot
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 LEFT = dac.LEFT_ARM.joint_names
 COMMANDS = ("follow", "command_end_effector", "command_base", "wait", "stop")

@@ -15,7 +15,6 @@ from numpy.typing import ArrayLike, NDArray
 from locoharv.errors import NbvInfeasibleError, PathPlanningError, SequenceStepError
 from locoharv.mission import (
     TRANSITIONS,
-    ExecutionReport,
     FruitEstimate,
     IllegalTransitionError,
     Mission,
@@ -24,7 +23,6 @@ from locoharv.mission import (
     Outcome,
     Prompt,
     Reaction,
-    Robot,
     ScriptedOperator,
     TargetHint,
     workspace_message,
@@ -39,10 +37,11 @@ from locoharv.planning.sequence import (
     PlannedStep,
     Step,
 )
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.arms import arm_chain, arm_joints
+from locoharv.robot.interface import ExecutionReport, Robot
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 IDEAL_M = np.array(dac.IDEAL_FRUIT_IN_MOUNT_M)
 # The view the fake planner always returns: the arm stretched forward, the hand level.

@@ -10,13 +10,13 @@ import pytest
 
 from locoharv.errors import ConfigError
 from locoharv.perception import (
-    PinholeIntrinsics,
     RgbdCameraModel,
     align_depth_to_color,
     d435i_camera_model,
     load_camera_json,
     save_camera_json,
 )
+from locoharv.robot.sensors import PinholeIntrinsics
 
 CAMERA = d435i_camera_model()
 
@@ -224,11 +224,11 @@ def test_camera_json_round_trip_and_twin_layout(tmp_path) -> None:  # type: igno
 @pytest.mark.slow
 def test_twin_camera_json_matches_the_simulator() -> None:
     """The twin's camera parameters through camera.json equal the simulator's own."""
-    from locoharv.sim.camera import CameraIntrinsics
+    from locoharv.robot.sensors import PinholeIntrinsics
     from locoharv.sim.scene import load_scene
 
     scene = load_scene("orchard")
     assert scene is not None
-    sim_K = CameraIntrinsics.from_fovy(640, 480, np.radians(42.0))
+    sim_K = PinholeIntrinsics.from_fovy(640, 480, np.radians(42.0))
     ours = PinholeIntrinsics.from_dict(sim_K.to_dict())
     np.testing.assert_allclose(ours.matrix(), sim_K.matrix())

@@ -23,11 +23,11 @@ from locoharv.planning.nbv import (
     line_of_sight_visibility,
     solve_nbv,
 )
-from locoharv.planning.spot_ik import spot_arm_ik
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.kinematics import spot_arm_chain
 from locoharv.robot.model import robot_spec
+from locoharv.robot.spot_ik import spot_arm_ik
 
 CHAIN = spot_arm_chain("hand")
 IDEAL = np.array(dac.IDEAL_FRUIT_IN_MOUNT_M)

@@ -14,9 +14,9 @@ from locoharv.planning.sequence import (
     plan_harvest,
     reach_problem,
 )
-from locoharv.planning.trajectory import time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain, arm_joints
+from locoharv.robot.trajectory import time_parameterize
 
 
 def _straight(arm, q_a, q_b, is_valid, q_by_arm):

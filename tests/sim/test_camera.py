@@ -12,13 +12,8 @@ import pytest
 
 from locoharv.errors import ConfigError, RenderingError
 from locoharv.robot.sensor_constants import D435I
-from locoharv.sim.camera import (
-    CameraConfig,
-    CameraIntrinsics,
-    RgbdCamera,
-    depth_noise_sigma,
-    stereo_shadow_mask,
-)
+from locoharv.robot.sensors import PinholeIntrinsics
+from locoharv.sim.camera import CameraConfig, RgbdCamera, depth_noise_sigma, stereo_shadow_mask
 
 H, W = D435I.height, D435I.width
 EXACT = CameraConfig(depth_noise=False)
@@ -66,7 +61,7 @@ def _data(model: mujoco.MjModel) -> mujoco.MjData:
 
 
 def test_intrinsics_from_fovy() -> None:
-    k = CameraIntrinsics.from_fovy(W, H, math.radians(D435I.color_fovy_deg))
+    k = PinholeIntrinsics.from_fovy(W, H, math.radians(D435I.color_fovy_deg))
     assert k.fx == k.fy == pytest.approx((H / 2) / math.tan(math.radians(21.0)))
     assert (k.cx, k.cy) == ((W - 1) / 2, (H - 1) / 2)
     assert k.fx == pytest.approx(625.3, abs=0.1)  # sensor_constants: fx ≈ 625 px

@@ -60,7 +60,6 @@ from locoharv.mission.locator import (
     camera_model_of_frame,
 )
 from locoharv.mission.operator import Prompt, Reaction, ScriptedOperator, TargetHint
-from locoharv.mission.robot import Robot
 from locoharv.mission.state_machine import (
     HarvestPlanner,
     Mission,
@@ -74,6 +73,7 @@ from locoharv.perception.pipeline import FruitPerception
 from locoharv.planning.planner import FruitBodies, PlannerConfig, TriManualPlanner, ViewPlan
 from locoharv.planning.sequence import FruitTarget, HarvestPlan, Step
 from locoharv.robot.arms import arm_chain
+from locoharv.robot.interface import Robot
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.leg_odometry import LegOdometry

@@ -37,9 +37,9 @@ from locoharv.drivers.lx16a_bus import (
 from locoharv.drivers.realsense import RealSenseCamera, RealSenseConfig
 from locoharv.drivers.spot import SpotConfig, SpotDriver
 from locoharv.errors import ConfigError, LocoHarvError, UnknownNameError
-from locoharv.mission.robot import ExecutionReport
-from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot.arms import arm_chain
+from locoharv.robot.interface import ExecutionReport
+from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = ["HardwareRobot", "RobotConfig", "load_robot_config"]
 
@@ -220,8 +220,7 @@ class HardwareRobot:
 
     def camera_frame(self) -> Any:
         """The latest wrist RGB-D frame, as the twin's ``RgbdFrame`` (segmentation all 0)."""
-        from locoharv.perception.camera_model import PinholeIntrinsics
-        from locoharv.sim.camera import RgbdFrame
+        from locoharv.robot.sensors import PinholeIntrinsics, RgbdFrame
 
         if self.camera_source == "spot_hand":
             images = self.spot.hand_images()

@@ -42,9 +42,9 @@ from numpy.typing import ArrayLike, NDArray
 from locoharv.config import load_yaml
 from locoharv.drivers import lx16a_protocol as proto
 from locoharv.errors import ConfigError, LocoHarvError, ServoFaultError, UnknownNameError
-from locoharv.planning.trajectory import COMMAND_RATE_HZ, JointTrajectory
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import ARMS
+from locoharv.robot.trajectory import COMMAND_RATE_HZ, JointTrajectory
 
 __all__ = [
     "COMMAND_PERIOD_S",

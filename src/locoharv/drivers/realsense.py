@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from locoharv.errors import LocoHarvError, MissingExtraError
-from locoharv.perception.camera_model import PinholeIntrinsics
+from locoharv.robot.sensors import PinholeIntrinsics
 
 __all__ = ["RealSenseCamera", "RealSenseConfig", "X_from_extrinsics", "write_bag"]
 
@@ -160,7 +160,7 @@ class RealSenseCamera:
         Raises:
             LocoHarvError: no frame within ``timeout_s`` (or the recording ended).
         """
-        from locoharv.sim.camera import RgbdFrame
+        from locoharv.robot.sensors import RgbdFrame
 
         if self._pipeline is None:
             raise LocoHarvError("RealSenseCamera.frame() before start()")

@@ -36,9 +36,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from locoharv.errors import ConfigError, LocoHarvError, MissingExtraError
-from locoharv.mission.robot import ExecutionReport
-from locoharv.planning.trajectory import JointTrajectory
+from locoharv.robot.interface import ExecutionReport
 from locoharv.robot.spot_constants import ARM_JOINT_NAMES
+from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = [
     "MAX_ARM_TRAJECTORY_POINTS",

@@ -51,7 +51,8 @@ from PIL import Image
 from scipy import ndimage
 
 from locoharv.robot import spot_constants as sc
-from locoharv.sim.camera import RgbdCamera, RgbdFrame
+from locoharv.robot.sensors import RgbdFrame
+from locoharv.sim.camera import RgbdCamera
 from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.scene import available_scenes, load_scene
 from locoharv.sim.simulator import Simulator

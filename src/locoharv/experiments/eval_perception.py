@@ -31,11 +31,11 @@ from numpy.typing import NDArray
 
 from locoharv.experiments.dataset import RandomizationConfig, render_sample
 from locoharv.mission.locator import camera_model_of_frame
-from locoharv.perception.camera_model import PinholeIntrinsics, RgbdCameraModel
+from locoharv.perception.camera_model import RgbdCameraModel
 from locoharv.perception.detector import Detections, Detector
 from locoharv.perception.metrics import FrameMatches, mask_ap, match_frame
 from locoharv.perception.pipeline import FruitPerception
-from locoharv.sim.camera import RgbdFrame
+from locoharv.robot.sensors import PinholeIntrinsics, RgbdFrame
 
 __all__ = [
     "OracleDetector",

@@ -27,9 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 from locoharv.drivers.hardware import HardwareRobot, load_robot_config
 from locoharv.mission.locator import FruitEstimate
 from locoharv.mission.operator import Prompt, Reaction, TargetHint
-from locoharv.mission.robot import Robot
 from locoharv.mission.safety import SafeRobot
 from locoharv.mission.state_machine import Mission, MissionConfig
+from locoharv.robot.interface import Robot
 
 __all__ = ["BodyFrameTargetLocator", "UnattendedOperator", "run_hardware_harvest"]
 

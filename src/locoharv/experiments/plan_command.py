@@ -21,8 +21,8 @@ from PIL import Image
 from locoharv.experiments.trial import fruit_bodies
 from locoharv.planning.planner import TriManualPlanner
 from locoharv.planning.sequence import FruitTarget, HarvestPlan
-from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot.arms import arm_chain, arm_joints
+from locoharv.robot.trajectory import JointTrajectory
 from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.mocap import MotionCapture
 from locoharv.sim.scene import load_scene

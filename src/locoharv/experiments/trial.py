@@ -42,7 +42,6 @@ from locoharv.mapping.odometry import LidarOdometry
 from locoharv.mission.locator import CameraLocator, FruitEstimate, FruitLocator
 from locoharv.mission.operator import ScriptedOperator, TargetHint, standoff_goal
 from locoharv.mission.outcomes import Outcome
-from locoharv.mission.robot import Robot
 from locoharv.mission.state_machine import (
     HarvestPlanner,
     Mission,
@@ -55,6 +54,7 @@ from locoharv.planning.planner import FruitBodies, PlannerConfig, TriManualPlann
 from locoharv.planning.sequence import HARVEST_PHASE
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import ARMS, arm_chain, arm_joints
+from locoharv.robot.interface import Robot
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.base import base_qpos_address
 from locoharv.sim.fruit import FruitHandle, FruitState, fruit_center_and_axis

@@ -18,7 +18,6 @@ from locoharv.mission.operator import (
     planar_pose,
 )
 from locoharv.mission.outcomes import Outcome
-from locoharv.mission.robot import ExecutionReport, Robot
 from locoharv.mission.safety import EStopError, SafeRobot, SafetyLimits
 from locoharv.mission.state_machine import (
     TRANSITIONS,
@@ -39,7 +38,6 @@ __all__ = [
     "CameraLocator",
     "DriveConfig",
     "EStopError",
-    "ExecutionReport",
     "FruitEstimate",
     "FruitLocator",
     "HarvestPlanner",
@@ -53,7 +51,6 @@ __all__ = [
     "Outcome",
     "Prompt",
     "Reaction",
-    "Robot",
     "SafeRobot",
     "SafetyLimits",
     "ScriptedKeys",

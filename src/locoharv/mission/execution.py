@@ -17,9 +17,9 @@ from collections.abc import MutableMapping
 import numpy as np
 from numpy.typing import NDArray
 
-from locoharv.mission.robot import ExecutionReport, Robot
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot.arms import arm_chain, arm_joints
+from locoharv.robot.interface import ExecutionReport, Robot
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 __all__ = ["follow_with_correction"]
 

@@ -21,11 +21,12 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from locoharv.mission.robot import Robot
-from locoharv.perception.camera_model import PinholeIntrinsics, RgbdCameraModel
+from locoharv.perception.camera_model import RgbdCameraModel
 from locoharv.perception.detector import Detector
 from locoharv.perception.pipeline import FruitPerception
 from locoharv.perception.pose import PoseConfig
+from locoharv.robot.interface import Robot
+from locoharv.robot.sensors import PinholeIntrinsics
 
 __all__ = [
     "PLUMB_TILT_MAX_DEG",

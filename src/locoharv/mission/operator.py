@@ -29,7 +29,7 @@ from typing import Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.mission.robot import Robot
+from locoharv.robot.interface import Robot
 
 __all__ = [
     "DriveConfig",

@@ -41,10 +41,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from locoharv.errors import LocoHarvError, UnknownNameError
-from locoharv.mission.robot import ExecutionReport, Robot
-from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
+from locoharv.robot.interface import ExecutionReport, Robot
+from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = ["ArmLimits", "EStopError", "SafeRobot", "SafetyLimits", "enforce_limits"]
 

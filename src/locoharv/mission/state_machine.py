@@ -70,7 +70,6 @@ from locoharv.mission.execution import follow_with_correction
 from locoharv.mission.locator import FruitEstimate, FruitLocator
 from locoharv.mission.operator import Operator, Prompt, Reaction, TargetHint
 from locoharv.mission.outcomes import Outcome
-from locoharv.mission.robot import Robot
 from locoharv.planning.paths import arm_limits
 from locoharv.planning.planner import FruitBodies, ViewPlan
 from locoharv.planning.sequence import (
@@ -83,9 +82,10 @@ from locoharv.planning.sequence import (
     fruit_below_pinch,
     reach_problem,
 )
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain, arm_joints
+from locoharv.robot.interface import Robot
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 __all__ = [
     "TRANSITIONS",

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from locoharv.mission.operator import Prompt, Reaction, TargetHint, planar_pose
-from locoharv.mission.robot import Robot
+from locoharv.robot.interface import Robot
 
 __all__ = ["KEY_MOTION", "KeyboardTeleop", "ScriptedKeys", "TeleopConfig", "TerminalKeys"]
 

@@ -6,7 +6,6 @@ simulator nor the planners.
 
 from locoharv.perception.alignment import align_depth_to_color
 from locoharv.perception.camera_model import (
-    PinholeIntrinsics,
     RgbdCameraModel,
     d435i_camera_model,
     load_camera_json,
@@ -35,7 +34,6 @@ __all__ = [
     "FruitPose",
     "OrientedBox",
     "PerceptionResult",
-    "PinholeIntrinsics",
     "PoseConfig",
     "RgbdCameraModel",
     "SyntheticFruit",

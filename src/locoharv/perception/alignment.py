@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from locoharv.errors import ConfigError
-from locoharv.perception.camera_model import PinholeIntrinsics
+from locoharv.robot.sensors import PinholeIntrinsics
 
 __all__ = ["align_depth_to_color"]
 

@@ -26,9 +26,9 @@ from numpy.typing import NDArray
 
 from locoharv.errors import ConfigError
 from locoharv.robot.sensor_constants import D435I
+from locoharv.robot.sensors import PinholeIntrinsics
 
 __all__ = [
-    "PinholeIntrinsics",
     "RgbdCameraModel",
     "d435i_camera_model",
     "load_camera_json",
@@ -36,108 +36,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class PinholeIntrinsics:
-    """Pinhole intrinsics without distortion, OpenCV convention (pixel centres at integers).
-
-    Attributes:
-        width, height: image size [px].
-        fx, fy: focal lengths [px].
-        cx, cy: principal point [px].
-    """
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ConfigError(f"intrinsics: image size must be positive, got {self.shape}")
-        if not (self.fx > 0 and self.fy > 0):
-            raise ConfigError(f"intrinsics: focal lengths must be > 0, got {self.fx}, {self.fy}")
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """Image shape (height, width) [px], as NumPy orders it."""
-        return (self.height, self.width)
-
-    @classmethod
-    def from_fovy(cls, width: int, height: int, fovy_rad: float) -> PinholeIntrinsics:
-        """Square pixels and a centred principal point from the vertical field of view.
-
-        fy = (H / 2) / tan(fovy / 2), fx = fy, cx = (W − 1) / 2, cy = (H − 1) / 2  [px].
-
-        Args:
-            width, height: image size [px].
-            fovy_rad: vertical field of view [rad].
-        """
-        f = (height / 2.0) / math.tan(fovy_rad / 2.0)
-        return cls(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
-
-    @classmethod
-    def from_matrix(cls, K: NDArray[np.floating], width: int, height: int) -> PinholeIntrinsics:
-        """From a (3, 3) camera matrix K [px] (zero skew) and the image size [px]."""
-        K = np.asarray(K, dtype=np.float64)
-        if K.shape != (3, 3):
-            raise ConfigError(f"camera matrix K must be (3, 3), got {K.shape}")
-        return cls(int(width), int(height), K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PinholeIntrinsics:
-        """From a ``camera.json`` stream entry (``width``, ``height``, ``fx``, ``fy``, ``cx``,
-        ``cy``; or ``K`` instead of the four numbers).
-
-        Raises:
-            ConfigError: a field is missing or malformed.
-        """
-        try:
-            if all(k in d for k in ("fx", "fy", "cx", "cy")):
-                intr = cls(
-                    int(d["width"]),
-                    int(d["height"]),
-                    float(d["fx"]),
-                    float(d["fy"]),
-                    float(d["cx"]),
-                    float(d["cy"]),
-                )
-            else:
-                intr = cls.from_matrix(np.asarray(d["K"], dtype=float), d["width"], d["height"])
-        except KeyError as exc:
-            raise ConfigError(
-                f"camera intrinsics: missing field {exc.args[0]!r}; expected width, height and "
-                "fx, fy, cx, cy (or K)"
-            ) from exc
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"camera intrinsics: malformed value ({exc})") from exc
-        dist = d.get("distortion")
-        if dist is not None and np.any(np.abs(np.asarray(dist, dtype=float)) > 1e-9):
-            # RealSense D4xx colour streams report (inverse) Brown–Conrady coefficients that are
-            # zero or tiny at 640×480; a pinhole model is what rs.align uses for them too.
-            logger.warning("camera intrinsics: non-zero distortion %s ignored (pinhole)", dist)
-        return intr
-
-    def matrix(self) -> NDArray[np.float64]:
-        """The camera matrix K, (3, 3) [px]."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready intrinsics (the layout of ``camera.json``)."""
-        return {
-            "width": self.width,
-            "height": self.height,
-            "fx": self.fx,
-            "fy": self.fy,
-            "cx": self.cx,
-            "cy": self.cy,
-            "K": self.matrix().tolist(),
-            "distortion_model": "none",
-            "distortion": [0.0] * 5,
-        }
 
 
 def _pose(value: Any, name: str) -> NDArray[np.float64]:

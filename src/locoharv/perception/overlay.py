@@ -6,9 +6,9 @@ import numpy as np
 from numpy.typing import NDArray
 from PIL import Image, ImageDraw
 
-from locoharv.perception.camera_model import PinholeIntrinsics
 from locoharv.perception.detector import Detections
 from locoharv.perception.pose import PerceptionResult
+from locoharv.robot.sensors import PinholeIntrinsics
 
 __all__ = ["draw_overlay"]
 

@@ -35,8 +35,6 @@ from locoharv.planning.paths import (
     plan_path,
     plan_trajectory,
 )
-from locoharv.planning.spot_ik import spot_arm_ik
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 
 __all__ = [
     "AllowedCollisions",
@@ -44,7 +42,6 @@ __all__ = [
     "IkProblem",
     "IkSolution",
     "JointPath",
-    "JointTrajectory",
     "NbvConfig",
     "NbvProblem",
     "NbvSolution",
@@ -67,6 +64,4 @@ __all__ = [
     "solve_ik",
     "solve_ik_or_raise",
     "solve_nbv",
-    "spot_arm_ik",
-    "time_parameterize",
 ]

@@ -62,11 +62,11 @@ from scipy.optimize import least_squares
 
 from locoharv.errors import NbvInfeasibleError
 from locoharv.planning.bench import timing_stats
-from locoharv.planning.spot_ik import spot_arm_ik
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import sensor_constants as sens
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.kinematics import spot_arm_chain
+from locoharv.robot.spot_ik import spot_arm_ik
 
 __all__ = [
     "NbvConfig",

@@ -50,10 +50,10 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from locoharv.errors import PathPlanningError, UnknownNameError
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.arms import ARMS, arm_joints
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 __all__ = [
     "JointPath",

@@ -44,9 +44,9 @@ from locoharv.planning.sequence import (
     harvest_targets,
     plan_harvest,
 )
-from locoharv.planning.trajectory import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 __all__ = ["FruitBodies", "PlannerConfig", "TriManualPlanner", "ViewPlan"]
 

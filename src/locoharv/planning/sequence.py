@@ -38,9 +38,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import LocoHarvError, SequenceStepError
 from locoharv.planning.dual_arm_ik import build_ik, solve_ik
-from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
+from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = [
     "HARVEST_PHASE",

@@ -1,6 +1,6 @@
 """The twin's simulation: scenes, physics, fruit, wind and sensors."""
 
-from locoharv.sim.camera import CameraConfig, CameraIntrinsics, RgbdCamera, RgbdFrame
+from locoharv.sim.camera import CameraConfig, RgbdCamera
 from locoharv.sim.fruit import (
     DetachEvent,
     DetachmentMonitor,
@@ -9,7 +9,7 @@ from locoharv.sim.fruit import (
     FruitState,
     fruit_center_and_axis,
 )
-from locoharv.sim.lidar import Lidar, LidarConfig, LidarScan
+from locoharv.sim.lidar import Lidar, LidarConfig
 from locoharv.sim.mocap import MocapConfig, MocapSample, MotionCapture
 from locoharv.sim.scene import SceneConfig, available_scenes, load_scene
 from locoharv.sim.simulator import SimConfig, Simulator
@@ -17,7 +17,6 @@ from locoharv.sim.world import World, build_world
 
 __all__ = [
     "CameraConfig",
-    "CameraIntrinsics",
     "DetachEvent",
     "DetachmentMonitor",
     "FruitConfig",
@@ -25,12 +24,10 @@ __all__ = [
     "FruitState",
     "Lidar",
     "LidarConfig",
-    "LidarScan",
     "MocapConfig",
     "MocapSample",
     "MotionCapture",
     "RgbdCamera",
-    "RgbdFrame",
     "SceneConfig",
     "SimConfig",
     "Simulator",

@@ -13,12 +13,13 @@ import logging
 import numpy as np
 from numpy.typing import NDArray
 
-from locoharv.mission.robot import ExecutionReport
-from locoharv.planning.trajectory import JointTrajectory
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import END_EFFECTOR_ACTUATORS, arm_joints
-from locoharv.sim.camera import RgbdCamera, RgbdFrame
-from locoharv.sim.lidar import Lidar, LidarScan
+from locoharv.robot.interface import ExecutionReport
+from locoharv.robot.sensors import LidarScan, RgbdFrame
+from locoharv.robot.trajectory import JointTrajectory
+from locoharv.sim.camera import RgbdCamera
+from locoharv.sim.lidar import Lidar
 from locoharv.sim.simulator import Simulator
 
 __all__ = ["SimRobot"]

@@ -24,20 +24,17 @@ import logging
 import math
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any
 
 import mujoco
 import numpy as np
 
 from locoharv.errors import ConfigError, RenderingError
-from locoharv.perception.camera_model import PinholeIntrinsics
 from locoharv.robot.sensor_constants import D435I
+from locoharv.robot.sensors import PinholeIntrinsics, RgbdFrame
 
 __all__ = [
     "CameraConfig",
-    "CameraIntrinsics",
     "RgbdCamera",
-    "RgbdFrame",
     "depth_noise_sigma",
     "stereo_shadow_mask",
 ]
@@ -95,49 +92,6 @@ class CameraConfig:
 
 # The sensor's intrinsics are the perception package's own type: what the twin writes into
 # camera.json is what perception reads from a real RealSense.
-CameraIntrinsics = PinholeIntrinsics
-
-
-@dataclass
-class RgbdFrame:
-    """One RGB-D frame with ground-truth segmentation.
-
-    Attributes:
-        rgb: colour image, (H, W, 3) uint8.
-        depth: z-depth in the depth imager's optical frame, (H, W) float32 [m]; 0 = no data.
-        segmentation: instance ids in the colour image, (H, W) int32; 0 = background.
-        depth_segmentation: instance ids in the depth image, (H, W) int32 (truth, no holes).
-        color_intrinsics, depth_intrinsics: pinhole intrinsics of the two imagers.
-        X_W_color, X_W_depth: world poses of the two optical frames, (4, 4) [m].
-        X_color_depth: pose of the depth optical frame in the colour optical frame, (4, 4) [m];
-            maps depth-frame points to colour-frame points.
-        time: simulation time of the frame [s].
-    """
-
-    rgb: np.ndarray
-    depth: np.ndarray
-    segmentation: np.ndarray
-    depth_segmentation: np.ndarray
-    color_intrinsics: CameraIntrinsics
-    depth_intrinsics: CameraIntrinsics
-    X_W_color: np.ndarray
-    X_W_depth: np.ndarray
-    X_color_depth: np.ndarray
-    time: float
-
-    def camera_json(self) -> dict[str, Any]:
-        """Both imagers' intrinsics and extrinsics, the content of ``camera.json``.
-
-        Poses are 4 × 4 row-major lists [m]; frames are optical (x right, y down, z forward).
-        """
-        return {
-            "convention": "optical frames: x right, y down, z forward; X_A_B = pose of B in A",
-            "depth_units": "m",
-            "time": self.time,
-            "color": {**self.color_intrinsics.to_dict(), "X_W_color": self.X_W_color.tolist()},
-            "depth": {**self.depth_intrinsics.to_dict(), "X_W_depth": self.X_W_depth.tolist()},
-            "X_color_depth": self.X_color_depth.tolist(),
-        }
 
 
 def depth_noise_sigma(z: np.ndarray, fx: float, baseline_m: float, subpixel: float) -> np.ndarray:
@@ -295,7 +249,7 @@ class RgbdCamera:
             raise ConfigError(f"unknown camera {name!r}; available: {', '.join(names)}")
         return int(cam_id)
 
-    def _intrinsics(self, cam_id: int) -> CameraIntrinsics:
+    def _intrinsics(self, cam_id: int) -> PinholeIntrinsics:
         name = self.model.camera(cam_id).name
         if self.model.cam_projection[cam_id] != mujoco.mjtProjection.mjPROJ_PERSPECTIVE:
             raise ConfigError(f"camera {name!r} is not a perspective camera")
@@ -304,7 +258,7 @@ class RgbdCamera:
                 f"camera {name!r} defines sensorsize/focal; RgbdCamera expects fovy intrinsics"
             )
         fovy = math.radians(float(self.model.cam_fovy[cam_id]))
-        return CameraIntrinsics.from_fovy(self.config.width, self.config.height, fovy)
+        return PinholeIntrinsics.from_fovy(self.config.width, self.config.height, fovy)
 
     # -- rendering ------------------------------------------------------------------------
 

@@ -24,8 +24,9 @@ import numpy as np
 
 from locoharv.errors import ConfigError
 from locoharv.robot.sensor_constants import LIDAR
+from locoharv.robot.sensors import LidarScan
 
-__all__ = ["Lidar", "LidarConfig", "LidarScan", "beam_directions", "beam_elevations"]
+__all__ = ["Lidar", "LidarConfig", "beam_directions", "beam_elevations"]
 
 logger = logging.getLogger(__name__)
 
@@ -62,27 +63,6 @@ class LidarConfig:
     def period_s(self) -> float:
         """Time between scans [s]."""
         return 1.0 / self.rate_hz
-
-
-@dataclass
-class LidarScan:
-    """One revolution of returns.
-
-    Attributes:
-        points: hits in the sensor (site) frame, (N, 3) float32 [m].
-        ranges: distance along each ray, (N,) float32 [m].
-        beam: beam index of each hit, 0 = lowest, (N,) int16.
-        azimuth: azimuth of each hit about the sensor z axis from its x axis, (N,) float32 [rad].
-        X_W_sensor: sensor pose in the world, (4, 4) [m] (truth, for evaluation).
-        time: simulation time of the scan [s].
-    """
-
-    points: np.ndarray
-    ranges: np.ndarray
-    beam: np.ndarray
-    azimuth: np.ndarray
-    X_W_sensor: np.ndarray
-    time: float
 
 
 def beam_elevations(config: LidarConfig) -> np.ndarray:

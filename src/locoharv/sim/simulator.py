@@ -26,11 +26,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import UnknownNameError
-from locoharv.planning.spot_ik import spot_arm_ik
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.arms import ARMS, END_EFFECTOR_ACTUATORS, arm_chain, arm_joints
 from locoharv.robot.model import ROBOT_ACTUATORS
+from locoharv.robot.spot_ik import spot_arm_ik
 from locoharv.sim.base import BaseMotion
 from locoharv.sim.fruit import DetachEvent, DetachmentMonitor
 from locoharv.sim.wind import WindField

@@ -21,7 +21,8 @@ from scipy.optimize import least_squares
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.kinematics import spot_arm_chain
-from locoharv.sim.camera import RgbdCamera, RgbdFrame
+from locoharv.robot.sensors import RgbdFrame
+from locoharv.sim.camera import RgbdCamera
 from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.simulator import Simulator
 

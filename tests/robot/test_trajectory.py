@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from locoharv.planning import JointTrajectory, time_parameterize
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
+from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
 FINE_DT_S = 1e-3
 REL_TOL = 1e-6

@@ -13,7 +13,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from locoharv.planning.trajectory import JointTrajectory
+from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = ["ExecutionReport", "Robot"]
 

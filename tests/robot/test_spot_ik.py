@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from locoharv.planning import spot_arm_ik
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.kinematics import spot_arm_chain
+from locoharv.robot.spot_ik import spot_arm_ik
 
 CHAINS = {tool: spot_arm_chain(tool) for tool in ("hand", "wrist")}
 
