@@ -52,8 +52,11 @@ def test_twin_render_orchard_is_reproducible(tmp_path: Path) -> None:
 
 
 def test_twin_render_unknown_scene_is_a_clear_error(tmp_path: Path, capsys) -> None:
-    assert main(["twin", "render", "--scene", "orchad", "--out", str(tmp_path)]) == 2
-    assert "unknown scene 'orchad'; available: lab, orchard" in capsys.readouterr().out
+    out = tmp_path / "render"
+    assert main(["twin", "render", "--scene", "orchad", "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err == "error: unknown scene 'orchad'; available: lab, orchard\n"
+    assert not out.exists()
 
 
 @pytest.mark.slow

@@ -23,8 +23,8 @@ def _tool(name: str) -> str:
 @pytest.mark.parametrize(
     "args",
     [
-        ["ruff", "check", "src", "tests", "scripts"],
-        ["ruff", "format", "--check", "src", "tests", "scripts"],
+        ["ruff", "check", "src", "tests", "scripts", "examples"],
+        ["ruff", "format", "--check", "src", "tests", "scripts", "examples"],
     ],
     ids=["ruff-check", "ruff-format"],
 )

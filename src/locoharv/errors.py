@@ -1,5 +1,28 @@
 """The project's exception hierarchy: one base class, specific subclasses."""
 
+from __future__ import annotations
+
+import enum
+from typing import Literal
+
+
+class FailureKind(enum.StrEnum):
+    """Why planning failed, for callers to branch on (never on a message's text).
+
+    - ``unreachable``: no configuration reaches the target within the joint limits;
+    - ``collision``: configurations reach it, but every one is in collision (or the path's
+      start or goal is);
+    - ``no_path``: start and goal are free but no path joins them (or it failed its re-check);
+    - ``limits``: a start or goal outside the joint limits;
+    - ``timeout``: the planner's time budget ran out.
+    """
+
+    UNREACHABLE = "unreachable"
+    COLLISION = "collision"
+    NO_PATH = "no_path"
+    LIMITS = "limits"
+    TIMEOUT = "timeout"
+
 
 class LocoHarvError(Exception):
     """Base class of every error LocoHarv raises on purpose."""
@@ -58,11 +81,26 @@ class UnreachableTargetError(LocoHarvError):
 
 
 class SequenceStepError(LocoHarvError):
-    """A step of the harvest sequence cannot be planned or executed; names the step and why."""
+    """A step of the harvest sequence cannot be planned or executed; names the step and why.
 
-    def __init__(self, step: str, reason: str) -> None:
+    Attributes:
+        step: the step's name.
+        reason: why, in words.
+        kind: why, as data (:class:`FailureKind`).
+        stage: where it failed: ``ik`` (the step's goal) or ``path`` (the motion to it).
+    """
+
+    def __init__(
+        self,
+        step: str,
+        reason: str,
+        kind: FailureKind = FailureKind.UNREACHABLE,
+        stage: Literal["ik", "path"] = "ik",
+    ) -> None:
         self.step = step
         self.reason = reason
+        self.kind = kind
+        self.stage = stage
         super().__init__(f"harvest step {step!r} failed: {reason}")
 
 
@@ -101,11 +139,13 @@ class PathPlanningError(LocoHarvError):
         arm: the arm that was planned for.
         reason: why no path was returned ("start in collision", "goal in collision",
             "no path found in 0.5 s", ...).
+        kind: why, as data (:class:`FailureKind`).
     """
 
-    def __init__(self, arm: str, reason: str) -> None:
+    def __init__(self, arm: str, reason: str, kind: FailureKind = FailureKind.NO_PATH) -> None:
         self.arm = arm
         self.reason = reason
+        self.kind = kind
         super().__init__(f"{arm}: {reason}")
 
 

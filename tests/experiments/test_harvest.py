@@ -281,7 +281,7 @@ def test_cli_harvest_writes_the_run(tmp_path: Path, fake_cli, capsys) -> None:
     assert (out / "report.html").is_file()
     assert "success (Wilson 95 %)" in capsys.readouterr().out
     assert main(argv) == 2  # the folder holds a run now
-    assert "--resume" in capsys.readouterr().out
+    assert "--resume" in capsys.readouterr().err
     assert main([*argv, "--resume"]) == 0
 
 
@@ -323,7 +323,7 @@ def test_cli_harvest_set_overrides_the_scene_for_every_trial(tmp_path: Path, fak
     bad = tmp_path / "bad"
     argv = ["harvest", "--trials", "2", "--out", str(bad), "--set", "wind.mean_sped_m_s=3"]
     assert main(argv) == 2
-    assert "mean_sped_m_s" in capsys.readouterr().out
+    assert "mean_sped_m_s" in capsys.readouterr().err
     assert not bad.exists()
     assert main([*argv[:-1], "wind.mean_speed_m_s"]) == 2
-    assert "expected PATH=VALUE" in capsys.readouterr().out
+    assert "expected PATH=VALUE" in capsys.readouterr().err

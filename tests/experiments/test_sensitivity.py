@@ -108,7 +108,7 @@ def test_cli_sweeps_only_the_axes_asked_for(tmp_path: Path, monkeypatch, capsys)
     assert list(result["axes"]) == ["sway"]
     assert len(result["axes"]["sway"]["points"]) == 5
     assert main([*argv, "--axes", "sway", "gravity"]) == 2
-    assert "unknown axis gravity; available: detach_torsion, wind" in capsys.readouterr().out
+    assert "unknown axis gravity; available: detach_torsion, wind" in capsys.readouterr().err
 
 
 def test_base_overrides_sit_under_every_point_and_set_what_the_axes_scale(tmp_path) -> None:
@@ -145,4 +145,4 @@ def test_cli_sensitivity_set_reaches_every_point(tmp_path: Path, monkeypatch, ca
         for p in result["axes"]["wind"]["points"]
     )
     assert main([*argv, "--set", "fruit.stiffness=29"]) == 2
-    assert "stiffness" in capsys.readouterr().out
+    assert "stiffness" in capsys.readouterr().err

@@ -14,7 +14,6 @@ import pytest
 from locoharv.errors import UnknownNameError
 from locoharv.experiments.recording import read_topics, write_episode
 from locoharv.experiments.trial import (
-    FruitAssociator,
     TrialConfig,
     TrialResult,
     run_trial,
@@ -26,6 +25,7 @@ from locoharv.sim.fruit import DetachEvent, FruitState, fruit_center_and_axis
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import build_world
+from locoharv.station.twin import FruitAssociator
 
 
 def _event(kind: FruitState, fruit: int = 0) -> DetachEvent:

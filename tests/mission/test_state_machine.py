@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.errors import NbvInfeasibleError, PathPlanningError, SequenceStepError
+from locoharv.errors import FailureKind, NbvInfeasibleError, PathPlanningError, SequenceStepError
 from locoharv.mission import (
     TRANSITIONS,
     FruitEstimate,
@@ -27,14 +27,17 @@ from locoharv.mission import (
     TargetHint,
     workspace_message,
 )
+from locoharv.mission.world import measured_scene
 from locoharv.planning.paths import arm_limits
-from locoharv.planning.planner import FruitBodies, ViewPlan
+from locoharv.planning.planner import ViewPlan
+from locoharv.planning.scene import FruitBodies, PlanningScene
 from locoharv.planning.sequence import (
     HARVEST_PHASE,
     PINCH_PHASE,
     FruitTarget,
     HarvestPlan,
     PlannedStep,
+    SequenceConfig,
     Step,
 )
 from locoharv.robot import dual_arm_constants as dac
@@ -154,12 +157,19 @@ class FakeView:
     exact: bool = True
 
 
-class FakeChecker:
-    def __init__(self) -> None:
-        self.arms: dict[str, NDArray[np.float64]] = {}
+class BodiesWorld:
+    """The robot as measured, with fixed target bodies (or none, as on hardware); records the
+    targets it was asked about."""
 
-    def set_arm(self, arm: str, q: ArrayLike) -> None:
-        self.arms[arm] = np.asarray(q, dtype=float)
+    def __init__(self, robot: Any, bodies: FruitBodies | None) -> None:
+        self.robot = robot
+        self.bodies = bodies
+        self.asked: list[FruitEstimate | None] = []
+
+    def planning_scene(self, target: FruitEstimate | None) -> PlanningScene:
+        self.asked.append(target)
+        scene = measured_scene(self.robot)
+        return scene.with_fruit(self.bodies) if self.bodies is not None else scene
 
 
 def _trajectory(arm: str, q_a: ArrayLike, q_b: ArrayLike) -> JointTrajectory:
@@ -173,34 +183,36 @@ class FakePlanner:
 
     view_faults: list[Exception | None] = field(default_factory=list)
     harvest_faults: list[Exception | None] = field(default_factory=list)
-    checker: FakeChecker = field(default_factory=FakeChecker)
+    scenes: list[PlanningScene] = field(default_factory=list)
     views: int = 0
     harvests: list[tuple[str, ...]] = field(default_factory=list)
     targets: list[FruitTarget] = field(default_factory=list)
 
+    @property
+    def sequence_config(self) -> SequenceConfig:
+        return SequenceConfig()
+
     def plan_view(
         self,
+        scene: PlanningScene,
         fruit_B: ArrayLike,
-        X_WB: ArrayLike,
-        q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
-        fruit_bodies: FruitBodies | None = None,
         fruit_length_m: float | None = None,
     ) -> ViewPlan:
         self.views += 1
+        self.scenes.append(scene)
         fault = self.view_faults.pop(0) if self.view_faults else None
         if fault is not None:
             raise fault
-        traj = _trajectory("spot_arm", np.asarray(q_spot, float), Q_VIEW)
-        return ViewPlan(FakeView(Q_VIEW.copy()), traj, 0.0)  # type: ignore[arg-type]
+        traj = _trajectory("spot_arm", scene.arm("spot_arm"), Q_VIEW)
+        view = scene.with_arm("spot_arm", Q_VIEW)
+        return ViewPlan(FakeView(Q_VIEW.copy()), traj, 0.0, view)  # type: ignore[arg-type]
 
     def plan_harvest(
-        self,
-        fruit: FruitTarget,
-        fruit_bodies: FruitBodies,
-        q_small: Mapping[str, ArrayLike],
-        sequence: Sequence[Step] = (),
+        self, scene: PlanningScene, fruit: FruitTarget, sequence: Sequence[Step] = ()
     ) -> HarvestPlan:
+        self.scenes.append(scene)
+        q_small = {arm: scene.arm(arm) for arm in ("left_arm", "right_arm")}
         names = tuple(s.name for s in sequence)
         self.harvests.append(names)
         self.targets.append(fruit)
@@ -292,7 +304,7 @@ def _mission(
         world,
         operator or NeverCalledOperator(),
         MissionConfig(**config),
-        associate=lambda c: FruitBodies("fruit0", ("fruit0_peduncle0",)),
+        BodiesWorld(robot, FruitBodies("fruit0", ("fruit0_peduncle0",))),
     )
     return mission, planner
 
@@ -342,8 +354,10 @@ def test_happy_path_visits_the_states_of_fig7_in_order() -> None:
     record = result.attempts[0]
     assert record.cycle_time_s is not None and record.cycle_time_s > 0
     assert record.held_time is not None and record.held_time <= record.end_time
-    # The planner was told the measured arms before planning.
-    np.testing.assert_allclose(planner.checker.arms["spot_arm"], Q_VIEW)
+    # The planner was given the measured arms in every scene: the harvest's with the Spot arm
+    # at the view, each with the target's bodies.
+    np.testing.assert_allclose(planner.scenes[1].arm("spot_arm"), Q_VIEW)
+    assert all(s.fruit.fruit == "fruit0" for s in planner.scenes)
     # The target reached the planner in M at the ideal pose.
     np.testing.assert_allclose(planner.targets[0].center_M, IDEAL_M, atol=1e-9)
     # The Spot arm is back at rest; the fruit stays in the folded cage.
@@ -446,9 +460,10 @@ def test_nbv_out_of_reach_prompts_the_operator() -> None:
 def test_planning_failure_aborts_and_resets() -> None:
     robot = FakeRobot()
     world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
-    cause = PathPlanningError("left_arm", "no path found in 2.0 s")
-    fault = SequenceStepError("left_to_peduncle", f"no collision-free path: {cause}")
-    fault.__cause__ = cause
+    cause = PathPlanningError("left_arm", "no path found in 2.0 s", FailureKind.TIMEOUT)
+    fault = SequenceStepError(
+        "left_to_peduncle", f"no collision-free path: {cause}", cause.kind, stage="path"
+    )
     mission, _ = _mission(robot, world, planner=FakePlanner(harvest_faults=[fault]))
     result = mission.run()
     assert result.outcomes == [Outcome.PLANNING_FAILURE]
@@ -679,18 +694,11 @@ def test_several_fruits_are_ordered_and_harvested_in_turn(order: str, expected_f
     near = ideal_fruit_W(robot.body_pose())
     far_low = near + np.array([0.5, 0.0, -0.2])
     world = FakeWorld(robot, [far_low, near])
-    calls: list[NDArray[np.float64]] = []
-
-    def associate(center_W: NDArray[np.float64]) -> FruitBodies | None:
-        calls.append(center_W)
-        return None  # hardware: no fruit in the model
-
+    known = BodiesWorld(robot, None)  # hardware: no fruit in the model
     config = MissionConfig(max_fruits=2, order=order)
-    mission = Mission(
-        robot, FakePlanner(), world, NeverCalledOperator(), config, associate=associate
-    )
+    mission = Mission(robot, FakePlanner(), world, NeverCalledOperator(), config, known)
     result = mission.run()
-    assert len(calls) >= 2  # every plan asked for the fruit's bodies
+    assert len(known.asked) >= 2  # every plan asked for the world as a scene
     first = world.fruits[expected_first]
     np.testing.assert_allclose(result.targets[0].center_W, first)
     assert len(result.outcomes) == 2

@@ -342,7 +342,7 @@ def test_twin_frame_with_ground_truth_masks() -> None:
 
 
 def test_partial_sort_percentiles_equal_numpys() -> None:
-    from locoharv.perception.pose import _percentiles
+    from locoharv.perception.shape_fit import _percentiles
 
     rng = np.random.default_rng(5)
     for n in (1, 2, 3, 10, 1001):

@@ -19,7 +19,6 @@ from locoharv.planning.collision import (
     OccupancyQuery,
     _geom_distance,
     _probe_points,
-    benchmark_collision,
 )
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
@@ -430,9 +429,3 @@ def test_environment_culling_never_hides_a_contact(lab: World) -> None:
         q = {a: rng.uniform(*checker.joint_limits(a).T) for a in checker.arms}
         assert checker.contacts(q) == reference.contacts(q)
     assert lab.model.geom_contype.sum() == reference.model.geom_contype.sum()  # not modified
-
-
-def test_benchmark_reports_microseconds_per_check(lab: World) -> None:
-    result = benchmark_collision(lab.model, n=300, rng=np.random.default_rng(0))
-    assert set(result) >= {"median_us", "p95_us", "valid_fraction"}
-    assert 0 < result["median_us"] < 1000 and 0 < result["valid_fraction"] < 1

@@ -13,7 +13,6 @@ from locoharv.errors import LocoHarvError, UnreachableTargetError
 from locoharv.planning import (
     IkProblem,
     approach_pitch,
-    benchmark_ik,
     build_ik,
     solve_ik,
     solve_ik_or_raise,
@@ -195,10 +194,3 @@ def test_method_choices_are_checked() -> None:
         solve_ik(problem, method="analytic")
     with pytest.raises(ValueError, match="available"):
         solve_ik(problem, method="newton")  # type: ignore[arg-type]
-
-
-def test_benchmark_reports_speed_success_and_no_false_success() -> None:
-    result = benchmark_ik(n_targets=100, n_unreachable=20, seed=1)
-    assert result["ik"]["success_rate"] == 1.0  # type: ignore[index]
-    assert result["unreachable_false_success_rate"] == 0.0
-    assert set(result["ik"]) == {"median_ms", "p95_ms", "success_rate"}  # type: ignore[arg-type]

@@ -13,21 +13,15 @@ from hypothesis import strategies as st
 
 from locoharv.config import from_dict, to_dict
 from locoharv.errors import NbvInfeasibleError
-from locoharv.planning import nbv
-from locoharv.planning.nbv import (
-    NbvConfig,
-    benchmark_nbv,
-    build_nbv,
-    camera_pose_in_hand,
-    hand_goal,
-    line_of_sight_visibility,
-    solve_nbv,
-)
+from locoharv.experiments.bench_planning_parts import exactly_reachable as reachable
+from locoharv.planning import nbv_candidates
+from locoharv.planning.nbv import NbvConfig, build_nbv, hand_goal, solve_nbv
+from locoharv.planning.visibility import camera_pose_in_hand, line_of_sight_visibility
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.kinematics import spot_arm_chain
 from locoharv.robot.model import robot_spec
-from locoharv.robot.spot_ik import spot_arm_ik
+from locoharv.robot.transforms import rot_x, rot_y, rot_z
 
 CHAIN = spot_arm_chain("hand")
 IDEAL = np.array(dac.IDEAL_FRUIT_IN_MOUNT_M)
@@ -40,21 +34,6 @@ WRIST_REACH_M = sc.ARM_JOINTS[2].offset[0] + math.hypot(
 HAND_REACH_M = WRIST_REACH_M + sc.HAND_FRAME_OFFSET_M[0]
 UP = np.array([0.0, 0.0, 1.0])
 HYP = settings(derandomize=True, database=None, deadline=None)
-
-
-def rx(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def standing(R_WB: np.ndarray | None = None) -> np.ndarray:
@@ -73,10 +52,6 @@ def tilt_from_up(R_WH: np.ndarray) -> float:
 
 def fruit_in_mount(X_BH: np.ndarray, fruit_B: np.ndarray) -> np.ndarray:
     return X_BH[:3, :3].T @ (fruit_B - X_BH[:3, 3])
-
-
-def reachable(problem) -> bool:
-    return nbv._exactly_reachable(problem)
 
 
 def box(center, half):
@@ -103,7 +78,7 @@ _fruits = st.tuples(st.floats(0.6, 1.2), st.floats(-0.35, 0.35), st.floats(0.1, 
 def test_hand_goal_is_level_and_holds_the_fruit_at_the_ideal_target(
     fruit, roll, pitch, yaw_body, psi, standoff
 ) -> None:
-    R_WB = rz(yaw_body) @ ry(pitch) @ rx(roll)
+    R_WB = rot_z(yaw_body) @ rot_y(pitch) @ rot_x(roll)
     X = hand_goal(fruit, R_WB, psi, standoff_m=standoff)
     R = X[:3, :3]
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
@@ -143,7 +118,7 @@ def test_camera_pose_in_hand_is_the_twins_depth_camera() -> None:
 
 def test_build_nbv_enumerates_level_goals_over_the_yaw_window_and_standoffs() -> None:
     cfg = NbvConfig(yaw_samples=5, yaw_window_rad=0.4, standoff_offsets_m=(0.0, -0.03, 0.05))
-    R_WB = rx(math.radians(5))
+    R_WB = rot_x(math.radians(5))
     fruit = np.array([1.0, 0.2, 0.5])
     problem = build_nbv(fruit, standing(R_WB), Q_READY, cfg)
     n = len(problem.goal_poses)
@@ -217,7 +192,7 @@ def _assert_feasible(problem, sol) -> None:
 def test_reachable_fruit_gets_a_level_hand_with_the_fruit_at_the_ideal_target(
     fruit, roll, pitch, q_current
 ) -> None:
-    R_WB = ry(pitch) @ rx(roll)
+    R_WB = rot_y(pitch) @ rot_x(roll)
     q0 = (Q_READY, np.zeros(6), np.array(sc.ARM_STOW_Q))[q_current]
     problem = build_nbv(fruit, standing(R_WB), q0)
     assume(reachable(problem))
@@ -234,7 +209,7 @@ def test_reachable_fruit_gets_a_level_hand_with_the_fruit_at_the_ideal_target(
 
 
 def test_tilted_body_still_gives_a_world_level_hand() -> None:
-    R_WB = rx(math.radians(5.0))
+    R_WB = rot_x(math.radians(5.0))
     X_WB = standing(R_WB)
     fruit_W = np.array([1.1, 0.15, 1.0])
     fruit_B = R_WB.T @ (fruit_W - X_WB[:3, 3])
@@ -337,8 +312,8 @@ def test_d_min_beyond_the_ideal_standoff_is_respected() -> None:
 
 def test_refinement_jacobian_matches_finite_differences() -> None:
     cfg = NbvConfig(d_min_m=0.5)  # large, so that the d_min row is active
-    problem = build_nbv([1.0, 0.1, 0.5], standing(rx(0.05)), Q_READY, cfg, [0.3, 0.1, -1.0])
-    residual, jacobian = nbv._weighted_residual(problem)
+    problem = build_nbv([1.0, 0.1, 0.5], standing(rot_x(0.05)), Q_READY, cfg, [0.3, 0.1, -1.0])
+    residual, jacobian = nbv_candidates.weighted_residual(problem)
     rng = np.random.default_rng(0)
     for _ in range(5):
         x = np.append(rng.uniform(CHAIN.lower, CHAIN.upper), rng.uniform(-0.4, 0.4))
@@ -396,22 +371,6 @@ def test_a_wall_in_front_of_the_camera_makes_the_solver_choose_a_clearer_yaw() -
 def test_fruit_outside_the_camera_view_has_zero_visibility() -> None:
     problem = build_nbv([1.0, 0.0, 0.5], standing(), Q_READY)
     X = problem.X_BH_goal.copy()
-    X[:3, :3] = X[:3, :3] @ rz(math.radians(90))  # hand looking sideways
-    assert nbv._visibility(problem, X, None) == 0.0
-    assert nbv._visibility(problem, problem.X_BH_goal, None) == 1.0
-
-
-# --- benchmark --------------------------------------------------------------------------------
-
-
-def test_benchmark_reports_the_leads_keys() -> None:
-    out = benchmark_nbv(n=20, seed=1)
-    assert {"median_ms", "p95_ms", "success_rate", "out_of_reach"} <= set(out)
-    assert out["n"] == 20 and out["success_rate"] == 1.0
-    assert 0 < out["median_ms"] <= out["p95_ms"]
-
-
-def test_reachable_goal_is_solvable_by_the_closed_form() -> None:
-    # The benchmark's notion of reachable is the closed form's.
-    problem = build_nbv([1.0, 0.0, 0.5], standing(), Q_READY)
-    assert reachable(problem) and len(spot_arm_ik(problem.X_BH_goal)) > 0
+    X[:3, :3] = X[:3, :3] @ rot_z(math.radians(90))  # hand looking sideways
+    assert nbv_candidates._visibility(problem, X, None) == 0.0
+    assert nbv_candidates._visibility(problem, problem.X_BH_goal, None) == 1.0

@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 
 from locoharv.errors import PathPlanningError, UnknownNameError
 from locoharv.planning import JointPath, PathConfig, arm_limits, plan_path, plan_trajectory
-from locoharv.planning.paths import benchmark_paths
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.arms import arm_chain, arm_joints
@@ -273,11 +272,3 @@ def test_bad_inputs() -> None:
         PathConfig(planner_time_s=0.0)
     with pytest.raises(ValueError, match="waypoints"):
         JointPath("right_arm", arm_joints("right_arm"), np.zeros((1, 3)), "straight", 0.0)
-
-
-def test_benchmark_paths_reports_the_lead_keys() -> None:
-    result = benchmark_paths(n=20, seed=0)
-    assert {"median_ms", "p95_ms", "success_rate"} <= set(result)
-    assert result["success_rate"] == 1.0
-    assert 0.0 < result["rrtconnect_rate"] < 1.0
-    assert 0.0 < result["median_ms"] <= result["p95_ms"]

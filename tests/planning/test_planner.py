@@ -14,7 +14,8 @@ from hypothesis import strategies as st
 
 from locoharv.planning.collision import CAGE_BODIES, PINCHER_BODIES, CollisionChecker
 from locoharv.planning.paths import arm_limits
-from locoharv.planning.planner import FruitBodies, TriManualPlanner
+from locoharv.planning.planner import TriManualPlanner
+from locoharv.planning.scene import FruitBodies, PlanningScene
 from locoharv.planning.sequence import FruitTarget, harvest_targets
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
@@ -35,14 +36,15 @@ def _plan(seed: int):
     X_WB = sim.body_pose("body")
     R, p = X_WB[:3, :3], X_WB[:3, 3]
     planner = TriManualPlanner(world.model)
-    d = sim.data
-    planner.set_state(d.qpos)
-    view = planner.plan_view(R.T @ (c_W - p), X_WB, sim.joint_positions("spot_arm"), R.T @ a_W)
-    planner.checker.set_arm("spot_arm", view.nbv.q)
+    arms = {arm: sim.joint_positions(arm) for arm in ("spot_arm", "left_arm", "right_arm")}
+    bodies = FruitBodies(handle.body, handle.peduncle_bodies)
+    scene = PlanningScene(arms=arms, X_WB=X_WB, world_qpos=sim.data.qpos, fruit=bodies)
+    view = planner.plan_view(scene, R.T @ (c_W - p), R.T @ a_W)
+    np.testing.assert_array_equal(view.scene.arm("spot_arm"), view.nbv.q)
+    np.testing.assert_array_equal(scene.arm("spot_arm"), arms["spot_arm"])  # scene unchanged
     X_WM = X_WB @ arm_chain("spot_arm").fk(view.nbv.q)
     fruit = FruitTarget(X_WM[:3, :3].T @ (c_W - X_WM[:3, 3]), X_WM[:3, :3].T @ a_W, handle.length_m)
-    q_small = {arm: sim.joint_positions(arm) for arm in ("left_arm", "right_arm")}
-    plan = planner.plan_harvest(fruit, FruitBodies(handle.body, handle.peduncle_bodies), q_small)
+    plan = planner.plan_harvest(view.scene, fruit)
     return world, planner, view, fruit, plan
 
 
@@ -57,9 +59,11 @@ def _plan(seed: int):
 @given(seed=st.integers(min_value=0, max_value=10_000))
 def test_plans_on_random_lab_worlds_are_valid(seed: int) -> None:
     world, planner, view, fruit, plan = _plan(seed)
-    assert planner.checker.margin_m > 0
+    assert planner.config.clearance_m > 0
     checker = CollisionChecker(world.model)  # exact: no clearance margin
-    checker.set_state(planner.checker.qpos)
+    assert view.scene.world_qpos is not None
+    checker.set_state(view.scene.world_qpos)
+    checker.set_arm("spot_arm", view.scene.arm("spot_arm"))
     for arm, design in (("left_arm", dac.LEFT_ARM), ("right_arm", dac.RIGHT_ARM)):
         checker.set_arm(arm, design.folded)
     open_cage = {f"right_finger{i}": dac.CAGE_CLOSE_RANGE_RAD[0] for i in range(3)}
@@ -133,14 +137,14 @@ def test_a_start_inside_the_clearance_is_left_first_and_a_deep_one_is_refused() 
         box.add_geom(name="obstacle_box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.01] * 3,
                      contype=CONTYPE_WORLD, conaffinity=CONTYPE_ROBOT)  # fmt: skip
         planner = TriManualPlanner(spec.compile())
-        planner.checker.set_arm("spot_arm", sc.ARM_READY_Q)
-        planner.checker.set_arm("right_arm", dac.RIGHT_ARM.folded)
+        arms = {"spot_arm": sc.ARM_READY_Q, "right_arm": dac.RIGHT_ARM.folded}
+        planner._apply(PlanningScene(arms=arms, X_WB=np.eye(4)))
         return planner, np.array(dac.LEFT_ARM.folded)
 
     goal = np.array(dac.LEFT_ARM.extended)
     for offset in np.arange(0.06, 0.0, -0.001):
         planner, q0 = planner_with_box(offset)
-        c = planner.checker
+        c = planner._checker
         if not c.arm_validity("left_arm")(q0):
             break
     assert c.is_valid({"left_arm": q0}, moving_only=True, margin_m=0.0)  # only too close
@@ -150,6 +154,6 @@ def test_a_start_inside_the_clearance_is_left_first_and_a_deep_one_is_refused() 
     assert c.arm_validity("left_arm")(np.asarray(traj.positions[1]))  # out of the clearance
     # Sunk into the box: no repair.
     planner, q0 = planner_with_box(0.0)
-    assert "obstacle" in planner.checker.explain({"left_arm": q0})
+    assert "obstacle" in planner._checker.explain({"left_arm": q0})
     with pytest.raises(PathPlanningError, match="start in collision"):
-        planner._path("left_arm", q0, goal, planner.checker.arm_validity("left_arm"))
+        planner._path("left_arm", q0, goal, planner._checker.arm_validity("left_arm"))

@@ -11,7 +11,6 @@ from locoharv.robot.kinematics import (
     SerialChain,
     left_arm_chain,
     right_arm_chain,
-    rotation_about_axis,
     spot_arm_chain,
 )
 from locoharv.robot.model import robot_spec
@@ -121,17 +120,6 @@ def test_jacobian_equals_mujoco(twin) -> None:
         J = chain.jacobian(q)
         np.testing.assert_allclose(J[:3], R_WM.T @ jacp[:, dof], atol=1e-9)
         np.testing.assert_allclose(J[3:], R_WM.T @ jacr[:, dof], atol=1e-9)
-
-
-def test_rotation_about_axis_is_a_rotation() -> None:
-    rng = np.random.default_rng(5)
-    angles = rng.uniform(-np.pi, np.pi, 50)
-    for k in range(3):
-        R = rotation_about_axis(k, angles)
-        np.testing.assert_allclose(
-            R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
-        )
-        np.testing.assert_allclose(np.linalg.det(R), 1.0)
 
 
 def test_chains_use_the_design_limits() -> None:

@@ -7,19 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from locoharv.robot.transforms import pose, rot_x, rot_z
 from locoharv.sim.base import BaseConfig
 from locoharv.sim.leg_odometry import LegOdometry
 
 
 def _pose(x: float, y: float, yaw: float, z: float = 0.43, roll: float = 0.0) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    cr, sr = math.cos(roll), math.sin(roll)
-    X = np.eye(4)
-    X[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.array(
-        [[1, 0, 0], [0, cr, -sr], [0, sr, cr]]
-    )
-    X[:3, 3] = (x, y, z)
-    return X
+    return pose(rot_z(yaw) @ rot_x(roll), (x, y, z))
 
 
 def _walk(legs: LegOdometry, n: int, step_m: float, turn_rad: float = 0.0) -> np.ndarray:

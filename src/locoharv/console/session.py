@@ -36,7 +36,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -44,24 +44,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import UnknownNameError
-from locoharv.experiments.eval_perception import OracleDetector
-from locoharv.experiments.trial import (
-    FruitAssociator,
-    MocapLocator,
-    choose_target,
-    survey_pose,
-)
 from locoharv.mapping.occupancy import VoxelOccupancy
 from locoharv.mapping.odometry import LidarOdometry
 from locoharv.mission.locator import (
-    CameraLocator,
     FruitEstimate,
     FruitLocator,
     camera_model_of_frame,
 )
 from locoharv.mission.operator import Prompt, Reaction, ScriptedOperator, TargetHint
 from locoharv.mission.state_machine import (
-    HarvestPlanner,
     Mission,
     MissionConfig,
     MissionState,
@@ -70,8 +61,15 @@ from locoharv.mission.teleop import KEY_MOTION, KeyboardTeleop, TeleopConfig
 from locoharv.perception.detector import DEFAULT_MODEL, Detector, OnnxSegmenter
 from locoharv.perception.overlay import draw_overlay
 from locoharv.perception.pipeline import FruitPerception
-from locoharv.planning.planner import FruitBodies, PlannerConfig, TriManualPlanner, ViewPlan
-from locoharv.planning.sequence import FruitTarget, HarvestPlan, Step
+from locoharv.planning.planner import PlannerConfig, TriManualPlanner, ViewPlan
+from locoharv.planning.scene import PlanningScene
+from locoharv.planning.sequence import (
+    HARVEST_SEQUENCE,
+    FruitTarget,
+    HarvestPlan,
+    SequenceConfig,
+    Step,
+)
 from locoharv.robot.arms import arm_chain
 from locoharv.robot.interface import Robot
 from locoharv.sim.backend import SimRobot
@@ -79,7 +77,9 @@ from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
-from locoharv.sim.world import World, build_world
+from locoharv.sim.world import build_world
+from locoharv.station.station import StationConfig, TwinBackend, build_station
+from locoharv.station.twin import OracleDetector, choose_target, survey_pose
 
 __all__ = [
     "ConsoleConfig",
@@ -157,7 +157,7 @@ class ConsoleConfig:
         """``perception`` with its default applied."""
         if self.perception is not None:
             return self.perception
-        return "mocap" if self.scene == "lab" else "camera"
+        return load_scene(self.scene).perception
 
 
 @dataclass(frozen=True, eq=False)
@@ -297,33 +297,22 @@ class _KeyQueue:
 _WAKE = ""
 
 
-class _ConsoleSimulator(Simulator):
-    """The simulator, calling ``on_tick`` every ``period`` of simulated time and raising
-    :class:`MissionAbortedError` at the next step once ``abort`` is set."""
+class _ConsoleTicks:
+    """The console's observer on the simulator: ``on_tick`` every ``period`` of simulated
+    time, and :class:`MissionAbortedError` at the next tick once ``abort`` is set (while
+    ``abortable``)."""
 
-    def __init__(self, world: World, period: float) -> None:
-        super().__init__(world)
-        self.period = period
-        self.next_tick = 0.0
+    def __init__(self, sim: Simulator, period: float) -> None:
         self.on_tick: Any = None  # () -> None, runs in the sim thread
         self.abort = threading.Event()
         self.abortable = False
+        sim.add_observer(self, period)
 
-    def step(self, duration: float | None = None) -> list[Any]:
-        dt = self.model.opt.timestep
-        n = 1 if duration is None else max(1, round(duration / dt))
-        events: list[Any] = []
-        while n > 0:
-            if self.abortable and self.abort.is_set():
-                raise MissionAbortedError("aborted by the operator")
-            if self.time + 1e-9 >= self.next_tick:
-                self.next_tick = self.time + self.period
-                if self.on_tick is not None:
-                    self.on_tick()
-            k = max(1, min(n, round((self.next_tick - self.time) / dt)))
-            events += super().step(k * dt)
-            n -= k
-        return events
+    def __call__(self) -> None:
+        if self.abortable and self.abort.is_set():
+            raise MissionAbortedError("aborted by the operator")
+        if self.on_tick is not None:
+            self.on_tick()
 
 
 class _SelectingLocator:
@@ -351,49 +340,32 @@ class _SelectingLocator:
 class _RecordingPlanner:
     """The planner, recording every planned path as world-frame segments for the 3D view."""
 
-    def __init__(self, inner: TriManualPlanner, robot: Robot, session: ConsoleSession) -> None:
+    def __init__(self, inner: TriManualPlanner, session: ConsoleSession) -> None:
         self.inner = inner
-        self.robot = robot
         self.session = session
-        self.config = inner.config
 
     @property
-    def checker(self) -> Any:
-        return self.inner.checker
+    def sequence_config(self) -> SequenceConfig:
+        return self.inner.sequence_config
 
     def plan_view(
         self,
+        scene: PlanningScene,
         fruit_B: ArrayLike,
-        X_WB: ArrayLike,
-        q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
-        fruit_bodies: FruitBodies | None = None,
         fruit_length_m: float | None = None,
     ) -> ViewPlan:
-        plan = self.inner.plan_view(
-            fruit_B, X_WB, q_spot, fruit_axis_B, fruit_bodies, fruit_length_m
-        )
+        plan = self.inner.plan_view(scene, fruit_B, fruit_axis_B, fruit_length_m)
         chain = arm_chain("spot_arm")
-        X = np.asarray(X_WB, dtype=float)
-        points = [(X @ chain.fk(q))[:3, 3] for q in np.asarray(plan.trajectory.positions)]
+        points = [(scene.X_WB @ chain.fk(q))[:3, 3] for q in np.asarray(plan.trajectory.positions)]
         self.session._paths["view"] = _segments(points)
         return plan
 
     def plan_harvest(
-        self,
-        fruit: FruitTarget,
-        fruit_bodies: FruitBodies,
-        q_small: Mapping[str, ArrayLike],
-        sequence: Sequence[Step] = (),
+        self, scene: PlanningScene, fruit: FruitTarget, sequence: Sequence[Step] = HARVEST_SEQUENCE
     ) -> HarvestPlan:
-        plan = (
-            self.inner.plan_harvest(fruit, fruit_bodies, q_small, sequence)
-            if sequence
-            else self.inner.plan_harvest(fruit, fruit_bodies, q_small)
-        )
-        X_WM = self.robot.body_pose() @ arm_chain("spot_arm").fk(
-            self.robot.joint_positions("spot_arm")
-        )
+        plan = self.inner.plan_harvest(scene, fruit, sequence)
+        X_WM = scene.X_WB @ arm_chain("spot_arm").fk(scene.arm("spot_arm"))
         segments = []
         for planned in plan.steps:
             if planned.trajectory is None or planned.step.arm is None:
@@ -465,7 +437,8 @@ class ConsoleSession:
     def __init__(self, config: ConsoleConfig | None = None) -> None:
         self.config = c = config or ConsoleConfig()
         self.world = world = build_world(load_scene(c.scene), c.seed)
-        self.sim = _ConsoleSimulator(world, c.period_s)
+        self.sim = Simulator(world)
+        self.ticks = _ConsoleTicks(self.sim, c.period_s)
         self._rng = np.random.default_rng(self._seed_sequence())
         self.robot = SimRobot(self.sim, self._rng)
         # The camera panel renders through its own robot view and generator: showing the page
@@ -497,10 +470,9 @@ class ConsoleSession:
         for rng, panel in ((self._rng, False), (self._panel_rng, True)):
             fresh = np.random.default_rng(self._seed_sequence(panel))
             rng.bit_generator.state = fresh.bit_generator.state
-        sim.abortable = False
-        sim.on_tick = None
+        self.ticks.abortable = False
+        self.ticks.on_tick = None
         sim.reset()
-        sim.next_tick = 0.0
         sim.step(c.settle_s)
         X_WB0 = sim.body_pose("body")
         self.odometry = LidarOdometry(X_map_body0=X_WB0)
@@ -528,7 +500,7 @@ class ConsoleSession:
         self._drive = (0.0, 0.0, 0.0)
         self.mission = None
         self.keys.clear()
-        sim.on_tick = self._tick
+        self.ticks.on_tick = self._tick
         self._tick()
 
     def localization(self) -> NDArray[np.float64]:
@@ -569,7 +541,7 @@ class ConsoleSession:
     def close(self, timeout_s: float = 10.0) -> None:
         """Stop the sim thread (aborting a running mission) and release the renderer."""
         self._closed.set()
-        self.sim.abort.set()
+        self.ticks.abort.set()
         self.keys.put(_WAKE)
         if self._thread is not None:
             self._thread.join(timeout_s)
@@ -637,12 +609,12 @@ class ConsoleSession:
     def abort(self) -> None:
         """Stop a running mission now (the robot stops where it is)."""
         if self._status in ("running", "prompt"):
-            self.sim.abort.set()
+            self.ticks.abort.set()
         self.keys.put(" ")
 
     def reset(self) -> None:
         """Abort any mission and put the twin back to its start."""
-        self.sim.abort.set()
+        self.ticks.abort.set()
         self._commands.put(("reset", None))
         self.keys.put(_WAKE)
 
@@ -670,7 +642,7 @@ class ConsoleSession:
                     self._run_mission(int(arg))
                 elif command == "reset":
                     self._start()
-                    self.sim.abort.clear()
+                    self.ticks.abort.clear()
                 else:
                     self._teleop_step()
             except Exception:
@@ -700,58 +672,50 @@ class ConsoleSession:
         self.robot.wait(period)
 
     def _mission_parts(self, fruit: int) -> tuple[Mission, TargetHint | None]:
-        """The mission as :func:`~locoharv.experiments.trial.run_trial` builds it."""
+        """The mission as :func:`~locoharv.experiments.trial.run_trial` builds it (the same
+        station), with the console's operator and its watching locator and planner."""
         c, world, sim = self.config, self.world, self.sim
-        locator: FruitLocator
-        if c.resolved_perception == "mocap":
-            locator = MocapLocator(sim, np.random.default_rng(self._rng.integers(2**31)))
-        else:
-            detector = self._detector_or_oracle()
-            if isinstance(detector, OracleDetector):
-                oracle = detector
-
-                def prepare(frame: Any) -> None:
-                    oracle.segmentation = frame.segmentation
-
-                locator = CameraLocator(oracle, prepare=prepare)
-            else:
-                locator = CameraLocator(detector)
-        selecting = _SelectingLocator(locator, self)
         if self._planner is None:
             self._planner = TriManualPlanner(world.model, PlannerConfig())
         planner = self._planner
-        recording = _RecordingPlanner(planner, self.robot, self)
-
-        def sync(p: HarvestPlanner) -> None:
-            d = sim.data
-            planner.set_state(d.qpos)
-
-        associate = FruitAssociator(world, sim)
-
         mission_config = replace(c.mission, max_fruits=1)
         centre, _ = fruit_center_and_axis(sim.data, world.fruits[fruit])
-        selecting.selected_W = centre.copy()
         hint = None
-        if c.scene != "lab":
+        if world.scene.approach == "walk":
             hint = TargetHint(centre, c.standoff_m, f"fruit {fruit}")
             height_B = float(centre[2] - sim.body_pose("body")[2, 3])
-            planner.set_state(sim.data.qpos)
-            valid = planner.checker.arm_validity("spot_arm")
+            here = PlanningScene(arms={}, X_WB=sim.body_pose("body"), world_qpos=sim.data.qpos)
+            valid = planner.arm_validity(here, "spot_arm")
             survey = survey_pose(np.array([c.standoff_m, 0.0, height_B]), valid)
             mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))
-        mission = Mission(
-            self.robot,
-            recording,
-            selecting,
-            ConsoleOperator(self),
-            mission_config,
-            associate,
-            sync,
+        selecting: list[_SelectingLocator] = []
+
+        def select(inner: FruitLocator) -> FruitLocator:
+            selecting.append(_SelectingLocator(inner, self))
+            selecting[0].selected_W = centre.copy()
+            return selecting[0]
+
+        perception = c.resolved_perception
+        # The mocap's noise from the robot's generator, as before the station (camera: none).
+        mocap_seed = int(self._rng.integers(2**31)) if perception == "mocap" else 0
+        backend = TwinBackend(sim, self.robot, mocap_seed, 0, 0)
+        station = build_station(
+            StationConfig(
+                perception="mocap" if perception == "mocap" else "camera",
+                mission=mission_config,
+                planner=planner.config,
+            ),
+            backend,
+            operator=ConsoleOperator(self),
+            planner=planner,
+            detector=self._detector_or_oracle() if perception == "camera" else None,
+            wrap_locator=select,
+            wrap_planner=lambda p: _RecordingPlanner(p, self),
         )
-        return mission, hint
+        return station.mission, hint
 
     def _run_mission(self, fruit: int) -> None:
-        self.sim.abort.clear()
+        self.ticks.abort.clear()
         self._paths = {}
         self._outcome = ""
         self._status = "running"
@@ -760,7 +724,7 @@ class ConsoleSession:
         mission, hint = self._mission_parts(fruit)
         self.mission = mission
         self._publish()
-        self.sim.abortable = True
+        self.ticks.abortable = True
         try:
             result = mission.run(hint)
             outcome = result.outcomes[0].value if result.outcomes else "aborted"
@@ -771,8 +735,8 @@ class ConsoleSession:
             self._outcome = "aborted by the operator"
             self._status = "aborted"
         finally:
-            self.sim.abortable = False
-            self.sim.abort.clear()
+            self.ticks.abortable = False
+            self.ticks.abort.clear()
             self._prompt = ""
         self.robot.stop()
         self._publish()

@@ -70,6 +70,7 @@ from numpy.typing import NDArray
 
 from locoharv.robot.arms import arm_chain
 from locoharv.robot.spot_constants import STANDING_HEIGHT_M
+from locoharv.robot.transforms import inverse, pose, rot_z
 
 __all__ = ["SpotEmulator", "make_tls_files"]
 
@@ -195,13 +196,6 @@ def _set_pose(pose: Any, X: NDArray[np.float64]) -> None:
     pose.rotation.w, pose.rotation.x, pose.rotation.y, pose.rotation.z = w, x, y, z
 
 
-def _inverse(X: NDArray[np.float64]) -> NDArray[np.float64]:
-    Xi = np.eye(4)
-    Xi[:3, :3] = X[:3, :3].T
-    Xi[:3, 3] = -X[:3, :3].T @ X[:3, 3]
-    return Xi
-
-
 @dataclass
 class _ArmMotion:
     """A joint trajectory in robot time: knot times (n,) [s] and positions (n, 6) [rad]."""
@@ -268,12 +262,8 @@ class EmulatedSpot:
     def X_odom_body(self, t: float) -> NDArray[np.float64]:
         self.advance_base(t)
         x, y, yaw = self.base_xyyaw
-        X = np.eye(4)
-        c, s = math.cos(yaw), math.sin(yaw)
-        X[:2, :2] = [[c, -s], [s, c]]
-        X[:2, 3] = x, y
-        X[2, 3] = STANDING_HEIGHT_M  # odom sits on the ground; the body stands above it
-        return X
+        # odom sits on the ground; the body stands above it
+        return pose(rot_z(yaw), (x, y, STANDING_HEIGHT_M))
 
 
 class _Services:
@@ -642,7 +632,7 @@ def _fill_body_snapshot(
 ) -> None:
     """Spot's frame tree: ``body`` is the root; ``odom``, ``vision`` and ``hand`` hang off it."""
     snapshot.child_to_parent_edge_map["body"].parent_frame_name = ""
-    X_body_odom = _inverse(X_odom_body)
+    X_body_odom = inverse(X_odom_body)
     for frame in ("odom", "vision"):
         edge = snapshot.child_to_parent_edge_map[frame]
         edge.parent_frame_name = "body"

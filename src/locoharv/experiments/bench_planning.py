@@ -1,8 +1,9 @@
 """``locoharv bench planning``: speed and correctness of the tri-manual planner.
 
 Targets are sampled reachable: FK of random collision-free configurations of each small arm
-(the Spot arm at its ready pose, the other small arm folded), so a solution exists; another 200
-are sampled unreachable (``planning.bench``). Each reachable target is solved by
+(the Spot arm at its ready pose, the other small arm folded), so a solution exists; another
+200 are sampled unreachable (``bench_planning_parts.benchmark_ik``, which also holds the NBV and
+collision-check benchmarks run here). Each reachable target is solved by
 
 - ``ik``: Problem (2) alone, with the collision checker rejecting candidates;
 - ``dual_arm_plan``: IK + a collision-checked path from the extended pose + time
@@ -22,10 +23,14 @@ from typing import Any
 import numpy as np
 
 from locoharv.errors import LocoHarvError
-from locoharv.planning.bench import benchmark_ik, timing_stats
-from locoharv.planning.collision import CollisionChecker, benchmark_collision
+from locoharv.experiments.bench_planning_parts import (
+    benchmark_collision,
+    benchmark_ik,
+    benchmark_nbv,
+    timing_stats,
+)
+from locoharv.planning.collision import CollisionChecker
 from locoharv.planning.dual_arm_ik import approach_pitch, build_ik, solve_ik
-from locoharv.planning.nbv import benchmark_nbv
 from locoharv.planning.paths import PathConfig, arm_limits, plan_trajectory
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc

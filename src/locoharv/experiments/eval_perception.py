@@ -32,10 +32,11 @@ from numpy.typing import NDArray
 from locoharv.experiments.dataset import RandomizationConfig, render_sample
 from locoharv.mission.locator import camera_model_of_frame
 from locoharv.perception.camera_model import RgbdCameraModel
-from locoharv.perception.detector import Detections, Detector
+from locoharv.perception.detector import Detector
 from locoharv.perception.metrics import FrameMatches, mask_ap, match_frame
 from locoharv.perception.pipeline import FruitPerception
 from locoharv.robot.sensors import PinholeIntrinsics, RgbdFrame
+from locoharv.station.twin import MIN_INSTANCE_PX, OracleDetector
 
 __all__ = [
     "OracleDetector",
@@ -49,37 +50,11 @@ logger = logging.getLogger(__name__)
 
 DISTANCE_RANGE_M = (0.3, 1.0)
 MIN_VISIBLE_FRACTION = 0.5
-MIN_INSTANCE_PX = 30
 
 
 def camera_model_of(frame: RgbdFrame) -> RgbdCameraModel:
     """The perception package's camera model of a twin frame (both imagers, extrinsics)."""
     return camera_model_of_frame(frame)
-
-
-class OracleDetector:
-    """A 'detector' that returns the twin's true instance masks (score 1): evaluates the pose
-    pipeline on its own, with perfect segmentation. For evaluation only."""
-
-    def __init__(self) -> None:
-        self.segmentation: NDArray[np.int32] | None = None
-
-    def __call__(self, rgb: NDArray[np.uint8]) -> Detections:
-        seg = self.segmentation
-        h, w = rgb.shape[:2]
-        if seg is None:
-            return Detections.empty(h, w)
-        ids = [
-            int(i)
-            for i in np.unique(seg)
-            if i > 0 and np.count_nonzero(seg == i) >= MIN_INSTANCE_PX
-        ]
-        masks = np.stack([seg == i for i in ids]) if ids else np.zeros((0, h, w), bool)
-        boxes = np.zeros((len(ids), 4), np.float32)
-        for n, m in enumerate(masks):
-            ys, xs = np.nonzero(m)
-            boxes[n] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
-        return Detections(boxes, np.ones(len(ids), np.float32), np.zeros(len(ids), np.int64), masks)
 
 
 def _silhouette_px(

@@ -17,60 +17,22 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from locoharv.drivers.hardware import HardwareRobot, load_robot_config
-from locoharv.mission.locator import FruitEstimate
-from locoharv.mission.operator import Prompt, Reaction, TargetHint
+from locoharv.mission.locator import BodyFrameTargetLocator
+from locoharv.mission.operator import UnattendedOperator
 from locoharv.mission.safety import SafeRobot
-from locoharv.mission.state_machine import Mission, MissionConfig
-from locoharv.robot.interface import Robot
+from locoharv.mission.state_machine import MissionConfig
+from locoharv.station.station import HardwareBackend, StationConfig, build_station
 
 __all__ = ["BodyFrameTargetLocator", "UnattendedOperator", "run_hardware_harvest"]
 
 log = logging.getLogger(__name__)
-
-# The fruit given on the command line: a Hass avocado's nominal length [m], hanging (axis up).
-TARGET_LENGTH_M = 0.10
-
-
-class BodyFrameTargetLocator:
-    """A fruit at ``target_B`` in the body frame at the first call, fixed in W from then on."""
-
-    def __init__(self, target_B: ArrayLike) -> None:
-        self.target_B = np.asarray(target_B, dtype=float).reshape(3)
-        self._center_W: NDArray[np.float64] | None = None
-
-    def locate(self, robot: Robot) -> list[FruitEstimate]:
-        """The one fruit, in W."""
-        if self._center_W is None:
-            X_WB = np.asarray(robot.body_pose(), dtype=float)
-            self._center_W = X_WB[:3, :3] @ self.target_B + X_WB[:3, 3]
-        axis = np.array([0.0, 0.0, 1.0])
-        return [
-            FruitEstimate(self._center_W.copy(), axis, TARGET_LENGTH_M, 1.0, "target", robot.time())
-        ]
-
-
-@dataclass
-class UnattendedOperator:
-    """No one at the console: the robot stays where it was placed; a prompt ends the attempt."""
-
-    prompts: int = 0
-
-    def drive_to_standoff(self, robot: Robot, hint: TargetHint | None) -> None:
-        """Nothing to drive: the robot was placed in front of the fruit by hand."""
-
-    def on_prompt(self, robot: Robot, prompt: Prompt) -> Reaction:
-        """Log the prompt and give up on this fruit."""
-        self.prompts += 1
-        log.warning("operator prompt (unattended, giving up): %s", prompt.message)
-        return Reaction.give_up()
 
 
 def _feedback(robot: HardwareRobot) -> dict[str, Any]:
@@ -102,23 +64,27 @@ def run_hardware_harvest(
     Returns:
         The content of ``mission.json``.
     """
-    from locoharv.planning.planner import TriManualPlanner
     from locoharv.robot.model import robot_spec
 
-    config = load_robot_config(robot_config)
+    robot_cfg = load_robot_config(robot_config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    robot = HardwareRobot.connect(config, read_only=dry_run)
+    robot = HardwareRobot.connect(robot_cfg, read_only=dry_run)
     try:
-        planner = TriManualPlanner(robot_spec().compile())
-        locator = BodyFrameTargetLocator(target_B)
-        operator = UnattendedOperator()
         mission_config = MissionConfig(attempts_per_fruit=attempts, relocate="pinch")
+        target = tuple(float(v) for v in np.asarray(target_B, dtype=float).reshape(3))
+        config = StationConfig(
+            perception="target",
+            mission=mission_config,
+            target_B=(target[0], target[1], target[2]),
+            operator="unattended",
+        )
         with (
             open(out / "commands.jsonl", "w", encoding="utf-8") as command_log,
             SafeRobot(robot, dry_run=dry_run, log=command_log) as safe,
         ):
-            mission = Mission(safe, planner, locator, operator, mission_config)
+            station = build_station(config, HardwareBackend(safe, robot_spec().compile()))
+            mission = station.mission
             result = mission.run(None)
         summary = {
             "robot_config": str(robot_config),

@@ -18,8 +18,8 @@ import mujoco
 import numpy as np
 from PIL import Image
 
-from locoharv.experiments.trial import fruit_bodies
 from locoharv.planning.planner import TriManualPlanner
+from locoharv.planning.scene import PlanningScene
 from locoharv.planning.sequence import FruitTarget, HarvestPlan
 from locoharv.robot.arms import arm_chain, arm_joints
 from locoharv.robot.trajectory import JointTrajectory
@@ -28,6 +28,7 @@ from locoharv.sim.mocap import MotionCapture
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import build_world
+from locoharv.station.twin import fruit_bodies
 
 __all__ = ["PlanReport", "run_plan"]
 
@@ -105,19 +106,16 @@ def run_plan(scene: str, seed: int, out: Path, fruit: int = 0) -> PlanReport:
     R_WB, p_WB = X_WB[:3, :3], X_WB[:3, 3]
 
     planner = TriManualPlanner(world.model)
-    d = sim.data
-    planner.set_state(d.qpos)
-    q_spot = sim.joint_positions("spot_arm")
-    view = planner.plan_view(R_WB.T @ (c_W - p_WB), X_WB, q_spot, R_WB.T @ a_W)
-    # The dual arm plans with the Spot arm at its view, the fruit expressed in the mount frame.
-    planner.checker.set_arm("spot_arm", view.nbv.q)
+    arms = {arm: sim.joint_positions(arm) for arm in ("spot_arm", "left_arm", "right_arm")}
+    start = PlanningScene(arms=arms, X_WB=X_WB, world_qpos=sim.data.qpos)
+    view = planner.plan_view(start, R_WB.T @ (c_W - p_WB), R_WB.T @ a_W)
+    # The dual arm plans with the Spot arm at its view (view.scene), the fruit in the mount frame.
     X_BM = arm_chain("spot_arm").fk(view.nbv.q)
     X_WM = X_WB @ X_BM
     R_WM, p_WM = X_WM[:3, :3], X_WM[:3, 3]
     handle = world.fruits[fruit]
     target = FruitTarget(R_WM.T @ (c_W - p_WM), R_WM.T @ a_W, handle.length_m)
-    q_small = {arm: sim.joint_positions(arm) for arm in ("left_arm", "right_arm")}
-    plan = planner.plan_harvest(target, fruit_bodies(world, handle), q_small)
+    plan = planner.plan_harvest(view.scene.with_fruit(fruit_bodies(world, handle)), target)
 
     files: list[Path] = []
     traj_dir = out / "trajectories"

@@ -28,70 +28,46 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
-import mujoco
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from locoharv.errors import UnknownNameError
-from locoharv.experiments.eval_perception import OracleDetector
-from locoharv.mapping.odometry import LidarOdometry
-from locoharv.mission.locator import CameraLocator, FruitEstimate, FruitLocator
-from locoharv.mission.operator import ScriptedOperator, TargetHint, standoff_goal
+from locoharv.mission.operator import TargetHint, standoff_goal
 from locoharv.mission.outcomes import Outcome
-from locoharv.mission.state_machine import (
-    HarvestPlanner,
-    Mission,
-    MissionConfig,
-    MissionResult,
-    MissionState,
-)
-from locoharv.perception.detector import DEFAULT_MODEL, Detector, OnnxSegmenter
-from locoharv.planning.planner import FruitBodies, PlannerConfig, TriManualPlanner
+from locoharv.mission.state_machine import MissionConfig, MissionResult, MissionState
+from locoharv.planning.planner import PlannerConfig, TriManualPlanner
+from locoharv.planning.scene import PlanningScene
 from locoharv.planning.sequence import HARVEST_PHASE
 from locoharv.robot import dual_arm_constants as dac
-from locoharv.robot.arms import ARMS, arm_chain, arm_joints
-from locoharv.robot.interface import Robot
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.base import base_qpos_address
 from locoharv.sim.fruit import FruitHandle, FruitState, fruit_center_and_axis
-from locoharv.sim.leg_odometry import LegOdometry
-from locoharv.sim.mocap import MotionCapture
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
-from locoharv.sim.world import World, build_world
+from locoharv.sim.world import build_world
+from locoharv.station.recorder import TrialRecorder, TrialRecording
+from locoharv.station.station import StationConfig, TwinBackend, build_station
+from locoharv.station.twin import choose_target, survey_pose
 
 __all__ = [
-    "FruitAssociator",
-    "MocapLocator",
     "TrialConfig",
     "TrialRecording",
     "TrialResult",
-    "choose_target",
     "run_trial",
-    "survey_pose",
     "trial_seeds",
     "truth_outcome",
 ]
 
 logger = logging.getLogger(__name__)
 
-PERCEPTION_CHOICES = ("mocap", "camera")
+PERCEPTION_CHOICES = ("mocap", "camera")  # the twin's (station.PERCEPTION_CHOICES has more)
 # The fruit is in the cage when its centre is this close to the cage's tool point: inside the
 # ring (radius dac.CAGE_RING_RADIUS_M) plus the fingers' reach above it [m].
 IN_CAGE_DISTANCE_M = dac.CAGE_RING_RADIUS_M + dac.CAGE_FINGER_LENGTH_M
-# Recorded end-effector frames: the Spot arm's hand (the dual-arm mount), pincher, cage.
-_RECORDED_SITES = {"spot_hand": "hand", "left_ee": "left_ee", "right_ee": "right_ee"}
-# Every recorded pose (the end-effectors, the target fruit, the base).
-POSES = (*_RECORDED_SITES, "target", "base")
-# The survey view: the camera about 0.5 m from the fruit (the D435i needs more than 0.28 m,
-# REFERENCE.md; the fruit then fills a good part of the image) [m], and the wrist pitch kept
-# clear of the forearm (it hits the wrist roll link beyond about 100°) [rad].
-SURVEY_DISTANCE_M = 0.5
-SURVEY_MAX_WRIST_RAD = math.radians(70.0)
 # Mission outcomes that mean the whole sequence ran and the grasp was checked.
 _SEQUENCE_RAN = (Outcome.SUCCESS, Outcome.SLIP, Outcome.DETACH_FAILURE)
 
@@ -134,50 +110,6 @@ class TrialConfig:
             raise UnknownNameError("perception", self.perception, PERCEPTION_CHOICES)
         if self.attempts < 1:
             raise ValueError(f"attempts must be >= 1, got {self.attempts}")
-
-
-@dataclass
-class TrialRecording:
-    """Time series of one trial at a fixed rate (the report's Fig. 8).
-
-    Attributes:
-        times: simulation time of each sample, (n,) [s].
-        series: named arrays, each (n, k):
-            ``<pose>_position`` (k = 3) [m] and ``<pose>_euler_zyx`` (k = 3: yaw, pitch, roll
-            of R = Rz(yaw)·Ry(pitch)·Rx(roll)) [rad] for ``spot_hand`` (the Spot arm's
-            end-effector, the dual-arm mount), ``left_ee`` (pincher), ``right_ee`` (cage),
-            ``target`` (the fruit's centre and body frame, z along its axis) and ``base``
-            (truth); ``<arm>_q`` joint values [rad] for
-            ``spot_arm``, ``left_arm``, ``right_arm``; ``end_effectors`` (pincher [m], cage
-            finger [rad], roll [rad]) joint values.
-        columns: column names per series.
-        states: the mission state at each sample, (n,).
-    """
-
-    times: NDArray[np.float64]
-    series: dict[str, NDArray[np.float64]]
-    columns: dict[str, tuple[str, ...]]
-    states: list[str]
-
-    def __len__(self) -> int:
-        return len(self.times)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dictionary in the layout ``experiments.recording`` writes to MCAP:
-        ``t``; per pose ``{"position", "euler_zyx"}``; ``joints`` per arm (and
-        ``end_effectors``); ``states``; ``columns``."""
-        out: dict[str, Any] = {"t": self.times.tolist()}
-        for name in POSES:
-            out[name] = {
-                "position": self.series[f"{name}_position"].tolist(),
-                "euler_zyx": self.series[f"{name}_euler_zyx"].tolist(),
-            }
-        joints = {arm: self.series[f"{arm}_q"].tolist() for arm in ARMS}
-        joints["end_effectors"] = self.series["end_effectors"].tolist()
-        out["joints"] = joints
-        out["states"] = list(self.states)
-        out["columns"] = {k: list(v) for k, v in self.columns.items()}
-        return out
 
 
 @dataclass
@@ -256,268 +188,6 @@ def trial_seeds(seed: int, trial: int) -> tuple[int, np.random.SeedSequence]:
     return world_seed, sequence
 
 
-# ------------------------------------------------------------------------------ recording
-
-
-def _euler_zyx(R: NDArray[np.float64]) -> tuple[float, float, float]:
-    """(yaw, pitch, roll) [rad] of R = Rz(yaw)·Ry(pitch)·Rx(roll)."""
-    pitch = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
-    return math.atan2(R[1, 0], R[0, 0]), pitch, math.atan2(R[2, 1], R[2, 2])
-
-
-class _RecordingSimulator(Simulator):
-    """The simulator, sampling the Fig. 8 signals every ``1 / rate_hz`` of simulated time."""
-
-    def __init__(self, world: World, target: FruitHandle, rate_hz: float) -> None:
-        super().__init__(world)
-        self._fruit = target
-        self._period = 1.0 / rate_hz
-        self._next = 0.0
-        self._rows: dict[str, list[list[float]]] = {}
-        self._times: list[float] = []
-        self._states: list[str] = []
-        self.state_of: Any = None  # () -> str, the mission's state
-        m = self.model
-        self._ee_qadr = [
-            int(m.joint(name).qposadr[0])
-            for name in ("left_pincher", "right_finger0", "right_roll")
-        ]
-        self._arm_qadr = {
-            arm: [int(m.joint(n).qposadr[0]) for n in arm_joints(arm)] for arm in ARMS
-        }
-
-    def retarget(self, target: FruitHandle) -> None:
-        """Record ``target`` as the fruit from now on."""
-        self._fruit = target
-
-    def step(self, duration: float | None = None) -> list[Any]:
-        dt = self.model.opt.timestep
-        n = 1 if duration is None else max(1, round(duration / dt))
-        events: list[Any] = []
-        while n > 0:
-            if self.time + 1e-9 >= self._next:
-                self._sample()
-                self._next += self._period
-            k = max(1, min(n, round((self._next - self.time) / dt)))
-            events += super().step(k * dt)
-            n -= k
-        return events
-
-    def _add(self, name: str, values: Any) -> None:
-        self._rows.setdefault(name, []).append([float(v) for v in values])
-
-    def _sample(self) -> None:
-        d = self.data
-        self._times.append(self.time)
-        self._states.append(self.state_of() if self.state_of is not None else "")
-        for name, site in _RECORDED_SITES.items():
-            X = self.site_pose(site)
-            self._add(f"{name}_position", X[:3, 3])
-            self._add(f"{name}_euler_zyx", _euler_zyx(X[:3, :3]))
-        centre, _ = fruit_center_and_axis(d, self._fruit)
-        self._add("target_position", centre)
-        self._add("target_euler_zyx", _euler_zyx(d.body(self._fruit.body).xmat.reshape(3, 3)))
-        X_WB = self.body_pose("body")
-        self._add("base_position", X_WB[:3, 3])
-        self._add("base_euler_zyx", _euler_zyx(X_WB[:3, :3]))
-        for arm, adr in self._arm_qadr.items():
-            self._add(f"{arm}_q", d.qpos[adr])
-        self._add("end_effectors", d.qpos[self._ee_qadr])
-
-    def recording(self) -> TrialRecording:
-        """The samples so far."""
-        columns: dict[str, tuple[str, ...]] = {}
-        for name in POSES:
-            columns[f"{name}_position"] = ("x", "y", "z")
-            columns[f"{name}_euler_zyx"] = ("yaw", "pitch", "roll")
-        for arm in ARMS:
-            columns[f"{arm}_q"] = arm_joints(arm)
-        columns["end_effectors"] = ("left_pincher", "right_finger0", "right_roll")
-        series = {k: np.asarray(v, dtype=float) for k, v in self._rows.items()}
-        return TrialRecording(np.asarray(self._times), series, columns, list(self._states))
-
-
-# ------------------------------------------------------------------------------- locators
-
-
-class MocapLocator:
-    """The lab's motion capture on every fruit (twin only): the tracked body is the fruit,
-    whose frame origin is its abscission point (the top), z along its axis; the centre is the
-    measured pose minus half the fruit's length along that axis.
-
-    Args:
-        sim: the simulator (its data is what the cameras of the mocap system see).
-        rng: the measurement noise's generator.
-    """
-
-    def __init__(self, sim: Simulator, rng: np.random.Generator) -> None:
-        config = sim.world.scene.mocap
-        self._sim = sim
-        self._rng = rng
-        self._trackers = [
-            (handle, MotionCapture(sim.model, handle.body, config) if config else None)
-            for handle in sim.world.fruits
-        ]
-        if config is None:
-            logger.warning(
-                "scene %r has no motion capture; mocap uses default noise", sim.world.scene.name
-            )
-            self._trackers = [(h, MotionCapture(sim.model, h.body)) for h in sim.world.fruits]
-
-    def locate(self, robot: Robot) -> list[FruitEstimate]:
-        """Every tracked fruit's latest pose, in the world."""
-        out = []
-        for handle, mocap in self._trackers:
-            assert mocap is not None
-            sample = mocap.poll(self._sim.data, self._rng) or mocap.latest()
-            if sample is None:
-                continue
-            R = np.zeros(9)
-            mujoco.mju_quat2Mat(R, sample.quat)
-            axis = R.reshape(3, 3)[:, 2].copy()
-            centre = sample.position - axis * 0.5 * handle.length_m
-            out.append(FruitEstimate(centre, axis, handle.length_m, 1.0, "mocap", sample.time))
-        return out
-
-
-def _camera_locator(config: TrialConfig, log: list[dict[str, Any]]) -> CameraLocator:
-    model = config.detector_model or DEFAULT_MODEL
-    detector: Detector
-    try:
-        detector = OnnxSegmenter(model)
-        return CameraLocator(detector)
-    except Exception as exc:  # no shipped model, or not loadable: fall back, loudly
-        message = f"detector model {model} unavailable ({exc}); using the twin's oracle masks"
-        logger.warning(message)
-        log.append({"time": 0.0, "state": "setup", "event": "warning", "message": message})
-    oracle = OracleDetector()
-
-    def prepare(frame: Any) -> None:
-        oracle.segmentation = frame.segmentation
-
-    return CameraLocator(oracle, prepare=prepare)
-
-
-# ---------------------------------------------------------------------------- the trial
-
-
-def choose_target(world: World, sim: Simulator) -> int:
-    """The fruit a trial goes for: in the lab the one on the rig; in the orchard the fruit
-    facing the robot's start whose tree is nearest, lowest first among near ties (the one an
-    operator would walk to)."""
-    if len(world.fruits) == 1:
-        return 0
-    x0, y0, _ = world.robot_start
-    best, best_key = 0, (math.inf, math.inf)
-    for handle in world.fruits:
-        centre, _ = fruit_center_and_axis(sim.data, handle)
-        d = math.hypot(centre[0] - x0, centre[1] - y0)
-        key = (round(d, 1), float(centre[2]))
-        if key < best_key:
-            best, best_key = handle.index, key
-    return best
-
-
-def survey_pose(
-    fruit_B: NDArray[np.float64], is_valid: Callable[[NDArray[np.float64]], bool] | None = None
-) -> NDArray[np.float64]:
-    """Spot arm joints that point the wrist camera at ``fruit_B`` (in B, [m]), as an operator
-    aims the camera before the framework starts: over a grid of shoulder and elbow pitches,
-    the hand pitched at the fruit, the first valid pose (``is_valid``, e.g. the collision
-    checker) whose hand is ``SURVEY_DISTANCE_M`` from the fruit and whose wrist stays within
-    ``SURVEY_MAX_WRIST_RAD``; the most distant feasible one otherwise."""
-    chain = arm_chain("spot_arm")
-    best: tuple[float, NDArray[np.float64]] | None = None
-    for sh1 in np.radians(np.arange(-130.0, -50.0, 10.0)):
-        for el0 in np.radians(np.arange(60.0, 160.0, 10.0)):
-            q = np.array([0.0, sh1, el0, 0.0, -(sh1 + el0), 0.0])
-            hand = chain.fk(q)[:3, 3]
-            delta = np.asarray(fruit_B, dtype=float) - hand
-            q[4] -= math.atan2(float(delta[2]), float(np.hypot(delta[0], delta[1])))
-            if abs(q[4]) > SURVEY_MAX_WRIST_RAD:
-                continue
-            distance = float(np.linalg.norm(delta))
-            score = abs(distance - SURVEY_DISTANCE_M)
-            if (best is None or score < best[0]) and (is_valid is None or is_valid(q)):
-                best = (score, q)
-    if best is None:
-        raise ValueError(f"no survey pose sees a fruit at {np.round(fruit_B, 2).tolist()} m in B")
-    return best[1]
-
-
-class FruitAssociator:
-    """``associate(center_W)``: the model fruit within 15 cm of an estimate, for the grasp ACM.
-
-    It remembers the fruit each estimate was matched to when the mission used it
-    (:meth:`matched`): the truth of a trial must judge the fruit the arms went for, and after
-    the harvest that fruit is in the cage while a neighbour may hang where it hung.
-    """
-
-    def __init__(self, world: World, sim: Simulator) -> None:
-        self._world = world
-        self._sim = sim
-        self._matched: dict[tuple[float, ...], int] = {}
-
-    def nearest(self, center_W: ArrayLike, within_m: float = 0.15) -> FruitHandle | None:
-        """The fruit whose centre is nearest ``center_W`` now, within ``within_m`` (else
-        None)."""
-        best, best_d = None, within_m
-        for handle in self._world.fruits:
-            c, _ = fruit_center_and_axis(self._sim.data, handle)
-            d = float(np.linalg.norm(c - np.asarray(center_W, dtype=float)))
-            if d < best_d:
-                best, best_d = handle, d
-        return best
-
-    def __call__(self, center_W: NDArray[np.float64]) -> FruitBodies | None:
-        best = self.nearest(center_W)
-        if best is None:
-            return None
-        self._matched.setdefault(_key(center_W), best.index)
-        return fruit_bodies(self._world, best)
-
-    def matched(self, center_W: ArrayLike) -> int | None:
-        """Index of the fruit ``center_W`` was first matched to, or None if never asked."""
-        return self._matched.get(_key(center_W))
-
-
-def _key(center_W: ArrayLike) -> tuple[float, ...]:
-    return tuple(float(v) for v in np.asarray(center_W, dtype=float).ravel())
-
-
-def fruit_bodies(world: World, target: FruitHandle) -> FruitBodies:
-    """The target's bodies for the planner, every other fruit and stem as a neighbour."""
-    others = [h for h in world.fruits if h is not target]
-    neighbours = tuple(b for h in others for b in (h.body, *h.peduncle_bodies))
-    return FruitBodies(target.body, target.peduncle_bodies, neighbours)
-
-
-def _lidar_localization(
-    robot: SimRobot, X_map_body0: NDArray[np.float64], rng: np.random.Generator
-) -> Any:
-    """Base pose from KISS-ICP over the robot's LiDAR, the map frame at the start pose, with
-    the twin's drifting leg odometry as the motion prior."""
-    odometry = LidarOdometry(X_map_body0=X_map_body0)
-    base = robot.sim.world.scene.robot
-    legs = LegOdometry(
-        robot.sim.body_pose("body"),
-        base.odometry_drift_fraction,
-        base.odometry_yaw_drift_deg_per_m,
-        rng,
-    )
-    last = {"time": -math.inf}
-
-    def localization() -> NDArray[np.float64]:
-        now = robot.time()
-        if now > last["time"]:
-            scan = robot.lidar_scan()
-            odometry.update(scan.points, scan.time, legs.update(robot.sim.body_pose("body")))
-            last["time"] = now
-        return odometry.X_map_body
-
-    return localization
-
-
 def truth_outcome(
     mission: Outcome, events: list[Any], fruit: int | None, in_cage: bool, twisted: bool = False
 ) -> Outcome:
@@ -546,6 +216,32 @@ def truth_outcome(
     return mission
 
 
+def _survey_spot_arm(
+    sim: Simulator, planner: TriManualPlanner, target: FruitHandle, standoff_m: float
+) -> tuple[NDArray[np.float64], str]:
+    """The Spot arm pose the operator aims the camera with, checked with the base where the
+    operator will stand it (a fruit beside the trunk puts the trunk or a branch in the way of
+    some poses); and a log message when no pose is clear of the tree there."""
+    world = sim.world
+    centre, _ = fruit_center_and_axis(sim.data, target)
+    height_B = float(centre[2] - sim.body_pose("body")[2, 3])
+    gx, gy, yaw = standoff_goal(world.robot_start[:2], centre, standoff_m)
+    qpos = sim.data.qpos.copy()
+    base = base_qpos_address(world.model)
+    qpos[base : base + 2] = gx, gy
+    qpos[base + 3 : base + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    fruit_B = np.array([standoff_m, 0.0, height_B])
+    at_standoff = PlanningScene(arms={}, X_WB=sim.body_pose("body"), world_qpos=qpos)
+    try:
+        return survey_pose(fruit_B, planner.arm_validity(at_standoff, "spot_arm")), ""
+    except ValueError:
+        # Every pose meets the tree there: check self-collision only (at the start, clear
+        # of trees), as an operator would aim the camera and then mind the branches.
+        here = PlanningScene(arms={}, X_WB=sim.body_pose("body"), world_qpos=sim.data.qpos)
+        survey = survey_pose(fruit_B, planner.arm_validity(here, "spot_arm"))
+        return survey, "no survey pose is clear of the tree at the stand-off; self-collision only"
+
+
 def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     """Run one trial (module docstring).
 
@@ -564,67 +260,41 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     world = build_world(scene, world_seed)
     if not world.fruits:
         raise ValueError(f"scene {config.scene!r} (world seed {world_seed}) has no fruit")
-    setup_log: list[dict[str, Any]] = []
-    sim = _RecordingSimulator(world, world.fruits[0], config.record_rate_hz)
+    sim = Simulator(world)
+    recorder = TrialRecorder(sim, world.fruits[0], config.record_rate_hz)
     robot = SimRobot(sim, np.random.default_rng(robot_seq))
     sim.step(config.settle_s)
     target_index = choose_target(world, sim)
     target = world.fruits[target_index]
-    sim.retarget(target)
+    recorder.retarget(target)
 
-    locator: FruitLocator
-    if config.perception == "mocap":
-        locator = MocapLocator(sim, np.random.default_rng(mocap_seq))
-    else:
-        locator = _camera_locator(config, setup_log)
-    localization = _lidar_localization(
-        robot, sim.body_pose("body"), np.random.default_rng(odometry_seq)
-    )
-    operator = ScriptedOperator(
-        localization,
-        rng=np.random.default_rng(operator_seq),
-        reposition_error_m=config.reposition_error_m,
-    )
-    planner = TriManualPlanner(world.model, config.planner)
-
-    def sync(p: HarvestPlanner) -> None:
-        d = sim.data
-        assert isinstance(p, TriManualPlanner)
-        p.set_state(d.qpos)
-
+    backend = TwinBackend(sim, robot, mocap_seq, operator_seq, odometry_seq)
     mission_config = replace(config.mission, attempts_per_fruit=config.attempts, max_fruits=1)
+    planner = TriManualPlanner(world.model, config.planner)
+    setup_log: list[dict[str, Any]] = []
     hint = None
-    if config.scene != "lab":
+    if scene.approach == "walk":
         centre, _ = fruit_center_and_axis(sim.data, target)
         hint = TargetHint(centre, config.standoff_m, f"fruit {target_index}")
-        height_B = float(centre[2] - sim.body_pose("body")[2, 3])
-        # The survey pose is checked with the base where the operator will stand it (a fruit
-        # beside the trunk puts the trunk or a branch in the way of some poses).
-        gx, gy, yaw = standoff_goal(world.robot_start[:2], centre, config.standoff_m)
-        qpos = sim.data.qpos.copy()
-        base = base_qpos_address(world.model)
-        qpos[base : base + 2] = gx, gy
-        qpos[base + 3 : base + 7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-        planner.set_state(qpos)
-        fruit_B = np.array([config.standoff_m, 0.0, height_B])
-        try:
-            survey = survey_pose(fruit_B, planner.checker.arm_validity("spot_arm"))
-        except ValueError:
-            # Every pose meets the tree there: check self-collision only (at the start, clear
-            # of trees), as an operator would aim the camera and then mind the branches.
-            planner.set_state(sim.data.qpos)
-            survey = survey_pose(fruit_B, planner.checker.arm_validity("spot_arm"))
+        survey, note = _survey_spot_arm(sim, planner, target, config.standoff_m)
+        if note:
             setup_log.append(
-                {"time": 0.0, "state": "setup", "event": "survey_pose",
-                 "message": "no survey pose is clear of the tree at the stand-off; "
-                 "self-collision only"}
-            )  # fmt: skip
+                {"time": 0.0, "state": "setup", "event": "survey_pose", "message": note}
+            )
         mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))
-    associate = FruitAssociator(world, sim)
-    mission = Mission(robot, planner, locator, operator, mission_config, associate, sync)
-    sim.state_of = lambda: mission.state.value
+    station_config = StationConfig(
+        perception=config.perception,
+        mission=mission_config,
+        planner=config.planner,
+        detector_model=config.detector_model,
+        reposition_error_m=config.reposition_error_m,
+    )
+    station = build_station(station_config, backend, planner=planner)
+    mission = station.mission
+    recorder.state_of = lambda: mission.state.value
     result: MissionResult = mission.run(hint)
     robot.close()
+    associate = backend.associate
 
     mission_outcome = result.outcomes[0] if result.outcomes else Outcome.ABORTED
     chosen: int | None = target_index
@@ -655,7 +325,7 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     outcome = truth_outcome(mission_outcome, sim.events, chosen, in_cage, twisted)
     success = outcome is Outcome.SUCCESS
     cycle = record.cycle_time_s if (record is not None and success) else None
-    log = setup_log + result.log
+    log = setup_log + station.log + result.log
     log.append(
         {
             "time": round(sim.time, 4),
@@ -689,7 +359,7 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         sim_time_s=sim.time,
         wall_time_s=wall,
         log=log,
-        recording=sim.recording(),
+        recording=recorder.recording(),
         target_fruit=chosen,
         events=events,
         prompts=sum(a.prompts for a in result.attempts),

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from locoharv.perception.camera_model import RgbdCameraModel
 from locoharv.perception.detector import Detector
@@ -30,6 +30,8 @@ from locoharv.robot.sensors import PinholeIntrinsics
 
 __all__ = [
     "PLUMB_TILT_MAX_DEG",
+    "TARGET_LENGTH_M",
+    "BodyFrameTargetLocator",
     "CameraLocator",
     "FruitEstimate",
     "FruitLocator",
@@ -192,3 +194,25 @@ class CameraLocator:
             )
         logger.debug("camera: %d fruit (%s)", len(estimates), out.result.message)
         return sorted(estimates, key=lambda e: -e.confidence)
+
+
+# The fruit given by hand (the command line): a Hass avocado's nominal length [m], axis up.
+TARGET_LENGTH_M = 0.10
+
+
+class BodyFrameTargetLocator:
+    """A fruit at ``target_B`` in the body frame at the first call, fixed in W from then on."""
+
+    def __init__(self, target_B: ArrayLike) -> None:
+        self.target_B = np.asarray(target_B, dtype=float).reshape(3)
+        self._center_W: NDArray[np.float64] | None = None
+
+    def locate(self, robot: Robot) -> list[FruitEstimate]:
+        """The one fruit, in W."""
+        if self._center_W is None:
+            X_WB = np.asarray(robot.body_pose(), dtype=float)
+            self._center_W = X_WB[:3, :3] @ self.target_B + X_WB[:3, 3]
+        axis = np.array([0.0, 0.0, 1.0])
+        return [
+            FruitEstimate(self._center_W.copy(), axis, TARGET_LENGTH_M, 1.0, "target", robot.time())
+        ]

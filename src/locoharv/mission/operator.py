@@ -38,6 +38,7 @@ __all__ = [
     "Reaction",
     "ScriptedOperator",
     "TargetHint",
+    "UnattendedOperator",
     "drive_to_pose",
     "planar_pose",
 ]
@@ -283,3 +284,19 @@ class ScriptedOperator:
                     math.degrees(dyaw))  # fmt: skip
         drive_to_pose(robot, goal, self.localization, self.drive)
         return Reaction.reposition(dx, dy, dyaw)
+
+
+@dataclass
+class UnattendedOperator:
+    """No one at the console: the robot stays where it was placed; a prompt ends the attempt."""
+
+    prompts: int = 0
+
+    def drive_to_standoff(self, robot: Robot, hint: TargetHint | None) -> None:
+        """Nothing to drive: the robot was placed in front of the fruit by hand."""
+
+    def on_prompt(self, robot: Robot, prompt: Prompt) -> Reaction:
+        """Log the prompt and give up on this fruit."""
+        self.prompts += 1
+        logger.warning("operator prompt (unattended, giving up): %s", prompt.message)
+        return Reaction.give_up()

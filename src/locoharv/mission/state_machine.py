@@ -53,7 +53,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -70,8 +70,10 @@ from locoharv.mission.execution import follow_with_correction
 from locoharv.mission.locator import FruitEstimate, FruitLocator
 from locoharv.mission.operator import Operator, Prompt, Reaction, TargetHint
 from locoharv.mission.outcomes import Outcome
+from locoharv.mission.world import RobotOnlyWorld, WorldModel
 from locoharv.planning.paths import arm_limits
-from locoharv.planning.planner import FruitBodies, ViewPlan
+from locoharv.planning.planner import ViewPlan
+from locoharv.planning.scene import PlanningScene
 from locoharv.planning.sequence import (
     HARVEST_PHASE,
     PINCH_PHASE,
@@ -292,37 +294,27 @@ class MissionConfig:
             )
 
 
-class _Checker(Protocol):
-    def set_arm(self, arm: str, q: ArrayLike) -> None: ...
-
-
 class HarvestPlanner(Protocol):
     """What the mission needs of a planner (:class:`~locoharv.planning.planner.TriManualPlanner`
-    has it)."""
+    has it). Every call takes the world as a :class:`PlanningScene` value."""
 
     @property
-    def checker(self) -> _Checker:
-        """The collision checker whose arm state the mission keeps current."""
+    def sequence_config(self) -> SequenceConfig:
+        """The harvest sequence's geometry (for the pinch-based re-location)."""
         ...
 
     def plan_view(
         self,
+        scene: PlanningScene,
         fruit_B: ArrayLike,
-        X_WB: ArrayLike,
-        q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
-        fruit_bodies: FruitBodies | None = None,
         fruit_length_m: float | None = None,
     ) -> ViewPlan:
         """Problem (1) and the Spot arm's path to a view the pincher can harvest from."""
         ...
 
     def plan_harvest(
-        self,
-        fruit: FruitTarget,
-        fruit_bodies: FruitBodies,
-        q_small: Mapping[str, ArrayLike],
-        sequence: Sequence[Step] = ...,
+        self, scene: PlanningScene, fruit: FruitTarget, sequence: Sequence[Step] = ...
     ) -> HarvestPlan:
         """The harvest sequence (or a part of it) for ``fruit`` in M."""
         ...
@@ -446,11 +438,9 @@ class Mission:
         locator: where the fruit are (camera or motion capture).
         operator: the person in the loop (or a script playing one).
         config: mission settings.
-        associate: maps a fruit estimate's centre in W to the model's fruit bodies for the
-            planner's allowed contacts (the twin); None on hardware (no fruit in the model).
-        sync_planner: copies the world's current state into the planner before each planning
-            call (the twin copies its state; hardware passes None and the mission sets only
-            the measured arm joints).
+        world: what the robot knows of the world, as a planning scene for a target
+            (:class:`~locoharv.mission.world.WorldModel`); default: the robot alone, from its
+            measured joints and body pose (:class:`~locoharv.mission.world.RobotOnlyWorld`).
     """
 
     def __init__(
@@ -460,16 +450,14 @@ class Mission:
         locator: FruitLocator,
         operator: Operator,
         config: MissionConfig | None = None,
-        associate: Callable[[NDArray[np.float64]], FruitBodies | None] | None = None,
-        sync_planner: Callable[[HarvestPlanner], None] | None = None,
+        world: WorldModel | None = None,
     ) -> None:
         self.robot = robot
         self.planner = planner
         self.locator = locator
         self.operator = operator
         self.config = config or MissionConfig()
-        self.associate = associate
-        self.sync_planner = sync_planner
+        self.world = world if world is not None else RobotOnlyWorld(robot)
         self.state = MissionState.APPROACH
         self.log: list[dict[str, Any]] = []
         self._q_rest: NDArray[np.float64] | None = None
@@ -524,15 +512,9 @@ class Mission:
         return X[:3, 3]
 
     # ------------------------------------------------------------------ helpers
-    def _sync(self) -> None:
-        if self.sync_planner is not None:
-            self.sync_planner(self.planner)
-        for arm in ALL_ARMS:
-            self.planner.checker.set_arm(arm, self.robot.joint_positions(arm))
-
-    def _bodies(self, estimate: FruitEstimate) -> FruitBodies:
-        bodies = None if self.associate is None else self.associate(estimate.center_W)
-        return bodies if bodies is not None else FruitBodies("", ())
+    def _scene(self, estimate: FruitEstimate | None) -> PlanningScene:
+        """The world as the robot knows it now, with ``estimate`` as the target."""
+        return self.world.planning_scene(estimate)
 
     def _order(self, estimates: list[FruitEstimate]) -> list[FruitEstimate]:
         order = self.config.order
@@ -635,16 +617,9 @@ class Mission:
         R, p = X_WB[:3, :3], X_WB[:3, 3]
         fruit_B = R.T @ (self._target.center_W - p)
         axis_B = R.T @ self._target.axis_W
-        self._sync()
+        scene = self._scene(self._target)
         try:
-            view = self.planner.plan_view(
-                fruit_B,
-                X_WB,
-                robot.joint_positions("spot_arm"),
-                axis_B,
-                self._bodies(self._target),
-                self._target.length_m,
-            )
+            view = self.planner.plan_view(scene, fruit_B, axis_B, self._target.length_m)
         except NbvInfeasibleError as exc:
             target = np.array([*self.config.standoff_fruit_B_m, fruit_B[2]])
             offset = fruit_B - target
@@ -751,14 +726,11 @@ class Mission:
     def _plan(
         self, target: FruitTarget, estimate: FruitEstimate, sequence: tuple[Step, ...], phase: str
     ) -> HarvestPlan:
-        self._sync()
-        q_small = {arm: self.robot.joint_positions(arm) for arm in SMALL_ARMS}
         try:
-            plan = self.planner.plan_harvest(target, self._bodies(estimate), q_small, sequence)
+            plan = self.planner.plan_harvest(self._scene(estimate), target, sequence)
         except SequenceStepError as exc:
-            # A path failure carries the path planner's error as its cause; an IK failure none.
-            path_failure = isinstance(exc.__cause__, LocoHarvError)
-            outcome = Outcome.PLANNING_FAILURE if path_failure else Outcome.UNREACHABLE
+            # No path to a goal the arm reaches is a planning failure; no goal, unreachable.
+            outcome = Outcome.PLANNING_FAILURE if exc.stage == "path" else Outcome.UNREACHABLE
             raise _AttemptFailedError(outcome, f"{phase}: {exc}") from exc
         self._emit(
             "planned",
@@ -836,9 +808,7 @@ class Mission:
 
     def _sequence_config(self) -> SequenceConfig:
         """The planner's sequence geometry (for the pinch-based re-location)."""
-        config = getattr(self.planner, "config", None)
-        sequence = getattr(config, "sequence", None)
-        return sequence if isinstance(sequence, SequenceConfig) else SequenceConfig()
+        return self.planner.sequence_config
 
     def _verify(self) -> tuple[Outcome, str]:
         c = self.config
@@ -925,11 +895,8 @@ class Mission:
     def _fold_small_arms(self) -> None:
         target = self._target
         fruit = self._to_M(target) if target is not None else FruitTarget.hanging(_IDEAL_M, 0.1)
-        bodies = self._bodies(target) if target is not None else FruitBodies("", ())
         try:
-            self._sync()
-            q_small = {arm: self.robot.joint_positions(arm) for arm in SMALL_ARMS}
-            plan = self.planner.plan_harvest(fruit, bodies, q_small, _RESET_FOLD)
+            plan = self.planner.plan_harvest(self._scene(target), fruit, _RESET_FOLD)
             for planned in plan.steps:
                 if planned.trajectory is not None and planned.step.arm is not None:
                     follow_with_correction(

@@ -17,18 +17,9 @@ from locoharv.perception.pointcloud import (
     mask_point_cloud,
     range_histogram_filter,
 )
-from locoharv.perception.pose import (
-    FruitPose,
-    OrientedBox,
-    PerceptionResult,
-    PoseConfig,
-    SyntheticFruit,
-    benchmark_pipeline,
-    estimate_fruit_poses,
-    fit_axisymmetric,
-    oriented_bounding_box,
-    render_synthetic_fruit,
-)
+from locoharv.perception.pose import FruitPose, PerceptionResult, PoseConfig, estimate_fruit_poses
+from locoharv.perception.shape_fit import OrientedBox, fit_axisymmetric, oriented_bounding_box
+from locoharv.perception.synthetic import SyntheticFruit, render_synthetic_fruit
 
 __all__ = [
     "FruitPose",
@@ -39,7 +30,6 @@ __all__ = [
     "SyntheticFruit",
     "align_depth_to_color",
     "backproject",
-    "benchmark_pipeline",
     "d435i_camera_model",
     "estimate_fruit_poses",
     "fit_axisymmetric",

@@ -12,8 +12,9 @@ Pipeline (:func:`estimate_fruit_poses`), each step in its own function:
    over all fruit points, started at each detection's centroid (the paper's way, default), or one
    cluster per mask (``clustering="per_mask"``, for masks known to be separate);
 5. per cluster, the centroid is the fruit position (the paper's estimate, ``position_color``)
-   and a PCA oriented bounding box gives the orientation: its long axis is the first principal
-   component, signed "up" (against gravity when known, else toward the image top);
+   and a PCA oriented bounding box (:mod:`~locoharv.perception.shape_fit`, as the next step's
+   fits) gives the orientation: its long axis is the first principal component, signed "up"
+   (against gravity when known, else toward the image top);
 6. a corrected centre (``position_corrected_color``): the visible surface's centroid sits in
    front of the true centre (for a sphere seen from afar, with pixel-uniform sampling, by 2/3 of
    the radius). The default (``center_method="axisymmetric"``) fits a surface of revolution to
@@ -24,7 +25,7 @@ Pipeline (:func:`estimate_fruit_poses`), each step in its own function:
    PCA's bias on fruit seen obliquely (``axis_corrected_color``). The fallback
    (``"ray_shift"``) moves the OBB centre along the viewing ray so that the front surface sits
    one radius (half the OBB's width) in front of it. ``tests/perception/test_pose.py`` compares
-   both on synthetic spheroids.
+   both on synthetic spheroids (:mod:`~locoharv.perception.synthetic`).
 
 Fruit frame (``R_color_fruit``, the same convention as the twin's fruit body): z along the long
 axis, up (toward the peduncle); x the second principal axis, signed toward the image right;
@@ -48,20 +49,20 @@ from scipy import ndimage
 
 from locoharv.errors import ConfigError
 from locoharv.perception.alignment import align_depth_to_color
-from locoharv.perception.camera_model import RgbdCameraModel, d435i_camera_model
+from locoharv.perception.camera_model import RgbdCameraModel
 from locoharv.perception.pointcloud import kmeans, mask_point_cloud, range_histogram_filter
+from locoharv.perception.shape_fit import (
+    fit_axisymmetric,
+    oriented_bounding_box,
+    ray_shift_center,
+    unit_vector,
+)
 
 __all__ = [
     "FruitPose",
-    "OrientedBox",
     "PerceptionResult",
     "PoseConfig",
-    "SyntheticFruit",
-    "benchmark_pipeline",
     "estimate_fruit_poses",
-    "fit_axisymmetric",
-    "oriented_bounding_box",
-    "render_synthetic_fruit",
 ]
 
 logger = logging.getLogger(__name__)
@@ -148,21 +149,6 @@ class PoseConfig:
 
 
 @dataclass(frozen=True, eq=False)
-class OrientedBox:
-    """A PCA oriented bounding box.
-
-    Attributes:
-        center: box centre (midpoint of the extents), (3,) [m].
-        R: box axes as columns (x, y, z) in the points' frame, (3, 3); z = long axis.
-        extents: full side lengths along (x, y, z), (3,) [m].
-    """
-
-    center: Vec3
-    R: NDArray[np.float64]
-    extents: Vec3
-
-
-@dataclass(frozen=True, eq=False)
 class FruitPose:
     """One fruit found in the frame. Vectors in the colour optical frame unless named ``_W``.
 
@@ -244,178 +230,7 @@ class PerceptionResult:
         }
 
 
-# --- geometry --------------------------------------------------------------------------------
-
-
-def _unit(v: NDArray[np.floating] | Sequence[float]) -> Vec3:
-    u: Vec3 = np.asarray(v, dtype=np.float64)
-    n = float(np.linalg.norm(u))
-    if not n > 0 or not math.isfinite(n):
-        raise ConfigError(f"cannot normalise the vector {u.tolist()}")
-    return u / n
-
-
-def _cross(a: Vec3, b: Vec3) -> Vec3:
-    """a × b of two 3-vectors (``np.cross`` costs ~30 µs a call in its axis handling)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
-def _percentiles(x: NDArray[np.float64], q: Sequence[float]) -> list[float]:
-    """``np.percentile(x, q)`` (linear interpolation) from one partial sort, not a full one."""
-    n = x.shape[0]
-    pos = [min(max(qi, 0.0), 100.0) / 100.0 * (n - 1) for qi in q]
-    lo = [math.floor(p) for p in pos]
-    kth = sorted({i for j in lo for i in (j, min(j + 1, n - 1))})
-    part = np.partition(x, kth)
-    out = []
-    for p, j in zip(pos, lo):
-        a, b = float(part[j]), float(part[min(j + 1, n - 1)])
-        out.append(a + (b - a) * (p - j))
-    return out
-
-
-def _basis(axis: Vec3) -> tuple[Vec3, Vec3]:
-    """Two unit vectors completing ``axis`` to a right-handed orthonormal basis."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = _unit(_cross(axis, helper))
-    return e1, _cross(axis, e1)
-
-
-def oriented_bounding_box(
-    points: NDArray[np.floating], up: NDArray[np.floating] | None = None
-) -> OrientedBox:
-    """PCA oriented bounding box of a point cloud.
-
-    The principal axes are the eigenvectors of the points' covariance, by decreasing variance;
-    the box's z is the first (the long axis), signed so that z·up ≥ 0; x is the second, signed
-    toward +x of the points' frame (image right in an optical frame); y = z × x. The extents are
-    the points' ranges along those axes and the centre is their midpoint.
-
-    Args:
-        points: (n, 3) points [m], n ≥ 3.
-        up: direction that counts as "up" in the points' frame (default: −y, the image top of
-            an optical frame).
-
-    Returns:
-        The box.
-
-    Raises:
-        ConfigError: fewer than 3 points.
-    """
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if P.shape[0] < 3:
-        raise ConfigError(f"an oriented box needs at least 3 points, got {P.shape[0]}")
-    up_v = np.array([0.0, -1.0, 0.0]) if up is None else _unit(up)
-    mean = P.mean(axis=0)
-    D = P - mean
-    _, vecs = np.linalg.eigh(np.einsum("ni,nj->ij", D, D))  # ascending eigenvalues
-    z = vecs[:, 2] * (1.0 if vecs[:, 2] @ up_v >= 0 else -1.0)
-    x = vecs[:, 1] * (1.0 if vecs[0, 1] >= 0 else -1.0)
-    R = np.column_stack([x, _cross(z, x), z])
-    local = D @ R  # (n, 3)
-    lo, hi = local.min(axis=0), local.max(axis=0)
-    return OrientedBox(center=mean + R @ (0.5 * (lo + hi)), R=R, extents=hi - lo)
-
-
-@dataclass(frozen=True, eq=False)
-class _AxisFit:
-    center: Vec3
-    axis: Vec3
-    radius: float
-    half_length: float
-    ok: bool
-
-
-def fit_axisymmetric(
-    points: NDArray[np.floating],
-    axis: NDArray[np.floating],
-    slice_m: float = 0.01,
-    end_percentile: float = 0.5,
-    iterations: int = 3,
-) -> tuple[Vec3, Vec3, float, float]:
-    """Fit a surface of revolution (circles across a common, possibly tilted, axis).
-
-    With the axis direction a and a point c on it, each point P has an axial coordinate
-    s = (P − c)·a and a 2-D position q in the plane across a. On a surface of revolution
-    |q − (c₀ + s c₁)|² = r(s)², with c₀ + s c₁ the axis' offset (c₁ its tilt). Expanding,
-    |q|² = 2 q·c₀ + 2 s q·c₁ + e_k, e_k = r_k² − |c(s)|² per slice k of ``slice_m``: linear in
-    (c₀, c₁, e₁…e_K), solved by least squares; c and a are then moved by (c₀, c₁) and the fit
-    repeated (``iterations`` times), so |c(s)|² becomes negligible within a slice. The
-    algebraic (Kåsa) circle fit is unbiased enough here: a fruit seen from outside shows about
-    half of each circle.
-
-    Args:
-        points: (n, 3) points on the visible surface [m], n ≥ 10.
-        axis: initial axis direction (e.g. the OBB's long axis), (3,).
-        slice_m: slice thickness along the axis [m].
-        end_percentile: the visible ends are the ``end_percentile`` and 100 − ``end_percentile``
-            percentiles of s [%].
-        iterations: refits.
-
-    Returns:
-        (centre (3,) [m], axis (3,) unit with the input's sign, largest slice radius [m],
-        half the visible length [m]). The centre is the axis point midway between the ends.
-
-    Raises:
-        ConfigError: too few points or a degenerate system.
-    """
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if P.shape[0] < 10:
-        raise ConfigError(f"an axisymmetric fit needs at least 10 points, got {P.shape[0]}")
-    a0 = _unit(axis)
-    a = a0.copy()
-    c = P.mean(axis=0)
-    radii = np.zeros(0)
-    for _ in range(iterations):
-        e1, e2 = _basis(a)
-        L = (P - c) @ np.column_stack([a, e1, e2])  # (n, 3): axial s, then q across
-        s, q = L[:, 0], L[:, 1:]
-        s_lo, s_hi = _percentiles(s, (end_percentile, 100.0 - end_percentile))
-        n_slices = int(np.clip(np.ceil((s_hi - s_lo) / slice_m), 1, 30))
-        k = ((s - s_lo) * (n_slices / max(s_hi - s_lo, 1e-9))).astype(np.int64)
-        np.clip(k, 0, n_slices - 1, out=k)
-        Fb = np.empty((P.shape[0], 5))  # columns: F (n, 4) = [2q, 2sq], then b = |q|²
-        np.multiply(q, 2.0, out=Fb[:, 0:2])
-        np.multiply(Fb[:, 0:2], s[:, None], out=Fb[:, 2:4])
-        Fb[:, 4] = np.einsum("ij,ij->i", q, q)
-        # Eliminating the per-slice constants e_k is the same as removing each slice's mean
-        # from F and b; the remaining 4 × 4 normal equations need no LAPACK least squares
-        # (whose threads stall on a busy 2-core machine).
-        counts = np.bincount(k, minlength=n_slices).astype(np.float64)
-        used = counts > 0
-        inv_n = np.where(used, 1.0 / np.maximum(counts, 1.0), 0.0)
-        means = np.column_stack(
-            [np.bincount(k, Fb[:, j], minlength=n_slices) * inv_n for j in range(5)]
-        )  # (n_slices, 5)
-        Fbc = Fb - means[k]
-        M = Fbc.T @ Fbc  # (5, 5): the normal matrix N = M[:4, :4] and right side M[:4, 4]
-        N = M[:4, :4]
-        eig = np.linalg.eigvalsh(N)  # ascending; N is symmetric positive semi-definite
-        if not eig[0] > 1e-12 * eig[-1]:
-            raise ConfigError("axisymmetric fit: degenerate points (ill-conditioned)")
-        sol = np.linalg.solve(N, M[:4, 4])
-        F_mean, b_mean = means[:, :4], means[:, 4]
-        c0, c1 = sol[0:2], sol[2:4]
-        e = b_mean[used] - F_mean[used] @ sol  # r_k² − |c(s)|² per used slice
-        c = c + c0[0] * e1 + c0[1] * e2
-        a = _unit(a + c1[0] * e1 + c1[1] * e2)
-        radii = np.sqrt(np.maximum(e + float(c0 @ c0), 0.0))
-    a = a if a @ a0 >= 0 else -a
-    s = (P - c) @ a
-    s_lo, s_hi = _percentiles(s, (end_percentile, 100.0 - end_percentile))
-    center = c + 0.5 * (s_lo + s_hi) * a
-    return center, a, float(radii.max(initial=0.0)), 0.5 * float(s_hi - s_lo)
-
-
-def _ray_shift_center(points: Vec3, box: OrientedBox, front_percentile: float = 2.0) -> Vec3:
-    """Move the box centre along the viewing ray to one radius (half its x width) behind the
-    front surface (the ``front_percentile`` of the points' distance along that ray)."""
-    v = _unit(box.center)
-    radius = 0.5 * float(box.extents[0])
-    front = _percentiles(points @ v, (front_percentile,))[0]
-    return box.center + (front + radius - float(box.center @ v)) * v
+# --- pipeline --------------------------------------------------------------------------------
 
 
 def _visible_fraction(
@@ -431,13 +246,10 @@ def _visible_fraction(
     if radius <= 0 or center[2] <= 0:
         return 0.0
     c = max(half_length, radius / width_ratio)
-    sin2 = 1.0 - float(_unit(center) @ axis) ** 2
+    sin2 = 1.0 - float(unit_vector(center) @ axis) ** 2
     b = math.sqrt(radius**2 * (1.0 - sin2) + c**2 * sin2)
     area = math.pi * radius * b * camera.color.fx * camera.color.fy / center[2] ** 2
     return float(np.clip(mask_area_px / area, 0.0, 1.0)) if area > 0 else 0.0
-
-
-# --- pipeline --------------------------------------------------------------------------------
 
 
 def _empty(message: str, t0: float, aligned: NDArray[np.float32] | None = None) -> PerceptionResult:
@@ -545,7 +357,7 @@ def _fruit_pose(
     axis = box.R[:, 2]
     Pf = _subsample(P, config.max_fit_points)
     method = "ray_shift"
-    center = _ray_shift_center(Pf, box)
+    center = ray_shift_center(Pf, box)
     axis_fit, radius, half_length = axis, 0.5 * float(box.extents[0]), 0.5 * float(box.extents[2])
     if config.center_method == "axisymmetric":
         try:
@@ -656,7 +468,7 @@ def estimate_fruit_poses(
             camera.depth_scale_m,
         )  # fmt: skip
     if gravity_color is not None:
-        up = -_unit(gravity_color)
+        up = -unit_vector(gravity_color)
     elif camera.X_W_color is not None:
         up = camera.X_W_color[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     else:
@@ -724,146 +536,3 @@ def estimate_fruit_poses(
         return PerceptionResult((), message, aligned, timings)
     message = f"{len(fruits)} fruit from {masks_a.shape[0]} detection(s)"
     return PerceptionResult(tuple(fruits), message, aligned, timings)
-
-
-# --- synthetic frames and the benchmark ------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SyntheticFruit:
-    """A spheroid fruit for :func:`render_synthetic_fruit`.
-
-    Attributes:
-        center_color: centre in the colour optical frame, (3,) [m].
-        axis_color: long (polar) axis direction, (3,).
-        radius_m: equatorial radius [m].
-        half_length_m: polar semi-axis [m].
-    """
-
-    center_color: tuple[float, float, float]
-    axis_color: tuple[float, float, float] = (0.0, -1.0, 0.0)
-    radius_m: float = 0.035
-    half_length_m: float = 0.05
-
-
-def _ray_spheroids(
-    rays: NDArray[np.float64], fruits: Sequence[SyntheticFruit], X: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Nearest hit z-depth along rays (n, 3) with z = 1 in a frame F where the colour frame is
-    at X (4, 4) = X_F_color; returns (z (n,), fruit index (n,), -1 = none)."""
-    z_best = np.full(rays.shape[0], np.inf)
-    idx = np.full(rays.shape[0], -1, dtype=np.int64)
-    for i, f in enumerate(fruits):
-        c = X[:3, :3] @ np.asarray(f.center_color, dtype=float) + X[:3, 3]
-        a = np.asarray(X[:3, :3] @ _unit(f.axis_color), dtype=np.float64)
-        Q = (np.eye(3) - np.outer(a, a)) / f.radius_m**2 + np.outer(a, a) / f.half_length_m**2
-        # (t d − c)ᵀ Q (t d − c) = 1, with t the z-depth since d_z = 1.
-        A = np.einsum("ij,jk,ik->i", rays, Q, rays)
-        B = -2.0 * rays @ (Q @ c)
-        C = float(c @ Q @ c) - 1.0
-        disc = B * B - 4.0 * A * C
-        hit = disc >= 0
-        t = np.full(rays.shape[0], np.inf)
-        t[hit] = (-B[hit] - np.sqrt(disc[hit])) / (2.0 * A[hit])
-        t[t <= 0] = np.inf
-        closer = t < z_best
-        z_best[closer] = t[closer]
-        idx[closer] = i
-    return z_best, idx
-
-
-def render_synthetic_fruit(
-    camera: RgbdCameraModel,
-    fruits: Sequence[SyntheticFruit],
-    background_depth_m: float | None = None,
-    rng: np.random.Generator | None = None,
-    noise_scale: float = 1.0,
-) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
-    """Ray-cast spheroid fruit (and an optional fronto-parallel background) analytically.
-
-    For tests and the benchmark: the colour image's masks and the depth image come from the
-    same analytic surfaces, through each imager's own intrinsics and pose.
-
-    Args:
-        camera: both imagers.
-        fruits: the spheroids, in the colour frame.
-        background_depth_m: z of a background plane in the depth frame [m] (None = no data).
-        rng: when given, Gaussian depth noise σ = noise_scale · z² · 0.08 / (f_x · 0.05) [m]
-            (the D435i's RMS error formula, subpixel 0.08 px, baseline 50 mm).
-        noise_scale: multiplier of that σ [-].
-
-    Returns:
-        rgb (Hc, Wc, 3) uint8 (fruit green on grey), depth (Hd, Wd) float32 [m] in the depth
-        frame, masks (k, Hc, Wc) bool (visible pixels of each fruit).
-    """
-
-    def rays(K: Any) -> NDArray[np.float64]:
-        v, u = np.mgrid[0 : K.height, 0 : K.width]
-        return np.column_stack(
-            [((u - K.cx) / K.fx).ravel(), ((v - K.cy) / K.fy).ravel(), np.ones(u.size)]
-        )
-
-    eye = np.eye(4)
-    _, idx_c = _ray_spheroids(rays(camera.color), fruits, eye)
-    Hc, Wc = camera.color.shape
-    idx_c = idx_c.reshape(Hc, Wc)
-    masks = (
-        np.stack([idx_c == i for i in range(len(fruits))])
-        if fruits
-        else np.zeros((0, Hc, Wc), bool)
-    )
-    X_depth_color = np.asarray(np.linalg.inv(camera.X_color_depth), dtype=np.float64)
-    z_d, _ = _ray_spheroids(rays(camera.depth), fruits, X_depth_color)
-    if background_depth_m is not None:
-        z_d = np.minimum(z_d, background_depth_m)
-    z_d[~np.isfinite(z_d)] = 0.0
-    depth = z_d.reshape(camera.depth.shape)
-    if rng is not None:
-        sigma = noise_scale * depth**2 * 0.08 / (camera.depth.fx * 0.05)
-        depth = np.where(depth > 0, depth + sigma * rng.standard_normal(depth.shape), 0.0)
-    rgb = np.full((Hc, Wc, 3), 120, dtype=np.uint8)
-    rgb[idx_c >= 0] = (40, 80, 30)
-    return rgb, depth.astype(np.float32), masks
-
-
-def benchmark_pipeline(
-    n: int = 100, camera: RgbdCameraModel | None = None, n_fruit: int = 3
-) -> dict[str, float]:
-    """Time everything after the network on a synthetic 640 × 480 RGB-D frame.
-
-    The frame holds ``n_fruit`` noisy spheroid fruit 0.4–0.6 m away in front of a background at
-    2 m (:func:`render_synthetic_fruit`); the masks are the true ones.
-
-    Args:
-        n: timed repetitions (after one warm-up).
-        camera: the camera (default :func:`d435i_camera_model`).
-        n_fruit: fruit in the frame (1–3).
-
-    Returns:
-        ``pipeline_ms`` (median), ``pipeline_p90_ms``, and the medians of ``align_ms``,
-        ``clouds_ms`` and ``poses_ms`` [ms].
-    """
-    camera = camera or d435i_camera_model()
-    layout = [
-        SyntheticFruit((0.0, 0.02, 0.45), (0.1, -1.0, 0.2)),
-        SyntheticFruit((-0.12, 0.0, 0.55), (0.0, -1.0, 0.0), 0.032, 0.048),
-        SyntheticFruit((0.12, -0.03, 0.6), (0.3, -1.0, -0.1), 0.038, 0.055),
-    ]
-    rng = np.random.default_rng(0)
-    rgb, depth, masks = render_synthetic_fruit(camera, layout[: max(1, min(n_fruit, 3))], 2.0, rng)
-    scores = np.full(masks.shape[0], 0.9)
-    estimate_fruit_poses(rgb, depth, masks, scores, camera)
-    runs: dict[str, list[float]] = {
-        "pipeline_ms": [],
-        "align_ms": [],
-        "clouds_ms": [],
-        "poses_ms": [],
-    }
-    for _ in range(n):
-        t = estimate_fruit_poses(rgb, depth, masks, scores, camera).timings_ms
-        for key, values in runs.items():
-            values.append(t[key])
-    out = {key: float(np.median(v)) for key, v in runs.items()}
-    out["pipeline_p90_ms"] = float(np.percentile(runs["pipeline_ms"], 90))
-    logger.info("pose pipeline: median %.2f ms over %d frames", out["pipeline_ms"], n)
-    return out

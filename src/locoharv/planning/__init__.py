@@ -1,11 +1,9 @@
-"""Planning: dual-arm IK (Problem (2)), Spot arm IK, joint trajectories, benchmarks."""
+"""Planning: NBV (Problem (1)), dual-arm IK (Problem (2)), collision checks, joint paths."""
 
-from locoharv.planning.bench import benchmark_ik
 from locoharv.planning.collision import (
     AllowedCollisions,
     CollisionChecker,
     OccupancyQuery,
-    benchmark_collision,
 )
 from locoharv.planning.dual_arm_ik import (
     IkProblem,
@@ -20,21 +18,18 @@ from locoharv.planning.nbv import (
     NbvConfig,
     NbvProblem,
     NbvSolution,
-    benchmark_nbv,
     build_nbv,
-    camera_pose_in_hand,
     hand_goal,
-    line_of_sight_visibility,
     solve_nbv,
 )
 from locoharv.planning.paths import (
     JointPath,
     PathConfig,
     arm_limits,
-    benchmark_paths,
     plan_path,
     plan_trajectory,
 )
+from locoharv.planning.visibility import camera_pose_in_hand, line_of_sight_visibility
 
 __all__ = [
     "AllowedCollisions",
@@ -50,10 +45,6 @@ __all__ = [
     "PlanarGeometry",
     "approach_pitch",
     "arm_limits",
-    "benchmark_collision",
-    "benchmark_ik",
-    "benchmark_nbv",
-    "benchmark_paths",
     "build_ik",
     "build_nbv",
     "camera_pose_in_hand",

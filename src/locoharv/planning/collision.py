@@ -41,8 +41,9 @@ per step (``tests/planning/test_collision.py`` crosses a 2 mm wall at five angle
 steps of 1° move the hand, 1.4 m from the shoulder, by up to about 25 mm, so paths that must
 not touch thin plates near the hand are better re-checked at a finer step.
 
-A check on the lab and orchard worlds takes a few tens of microseconds (``benchmark_collision``;
-numbers in the module's tests and the README's benchmark table).
+A check on the lab and orchard worlds takes a few tens of microseconds
+(``experiments.bench_planning_parts.benchmark_collision``; numbers in the README's benchmark
+table).
 """
 
 from __future__ import annotations
@@ -50,7 +51,6 @@ from __future__ import annotations
 import copy
 import logging
 import math
-import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -70,7 +70,6 @@ __all__ = [
     "AllowedCollisions",
     "CollisionChecker",
     "OccupancyQuery",
-    "benchmark_collision",
 ]
 
 _log = logging.getLogger(__name__)
@@ -750,47 +749,3 @@ class CollisionChecker:
         for b in dict.fromkeys(self._probe_body[hits].tolist()):
             out.append((self._body_names[b], OCCUPANCY_NAME, "", "", math.nan))
         return out
-
-
-def benchmark_collision(
-    model: mujoco.MjModel,
-    n: int = 2000,
-    rng: np.random.Generator | None = None,
-    arms: Sequence[str] | None = None,
-    occupancy: OccupancyQuery | None = None,
-) -> dict[str, float]:
-    """Time ``CollisionChecker.is_valid`` over random configurations.
-
-    Each configuration draws every arm in ``arms`` uniformly within its joint limits (the rest
-    at ``qpos0``); each check is timed on its own.
-
-    Args:
-        model: the world's model, robot included.
-        n: number of configurations.
-        rng: random generator (default: seed 0).
-        arms: the arms to randomise; default every arm the checker knows.
-        occupancy: an occupancy map to include in the checks.
-
-    Returns:
-        ``{"median_us", "p95_us", "mean_us", "valid_fraction", "n"}``; times in [µs].
-    """
-    rng = np.random.default_rng(0) if rng is None else rng
-    checker = CollisionChecker(model, occupancy=occupancy)
-    arms = checker.arms if arms is None else tuple(arms)
-    configs = [{a: rng.uniform(*checker.joint_limits(a).T) for a in arms} for _ in range(n)]
-    checker.is_valid(configs[0])  # warm-up
-    times = np.empty(n)
-    valid = 0
-    clock = time.perf_counter_ns
-    for i, q in enumerate(configs):
-        t0 = clock()
-        ok = checker.is_valid(q)
-        times[i] = (clock() - t0) * 1e-3
-        valid += ok
-    return {
-        "median_us": float(np.median(times)),
-        "p95_us": float(np.percentile(times, 95)),
-        "mean_us": float(np.mean(times)),
-        "valid_fraction": valid / n,
-        "n": float(n),
-    }

@@ -30,22 +30,20 @@ goal pose is built and all closed-form IK branches within the joint limits are t
     score = cost + W_v·(1 − v) + W_ψ·(ψ − ψ_pref)² + W_q·|q − q_current|²
 
 where v ∈ [0, 1] is the camera's line-of-sight visibility of the fruit through the occupancy map
-(``line_of_sight_visibility``, zero when the fruit leaves the colour camera's field of view), and
+(``visibility.camera_visibility``, zero when the fruit leaves the colour camera's view), and
 the last two terms are small tie-breakers: the preferred yaw (straight from the shoulder, or
 aligned with the fruit's tilt) and the shortest arm motion. Candidates violating d_min or the
 minimum visibility are dropped, and ``is_valid`` is called lazily in score order, so the first
 candidate it accepts is the best. Only when no exact goal (s = 0, any ψ in the window) is feasible
 (out of reach, beyond the limits, in collision) the best few feasible candidates, plus seeds
 reaching towards the goal, are refined by SciPy's bounded trust-region least squares over (q, ψ)
-on the weighted residual
+on the weighted residual of the cost, the tie-breakers and d_min, with its exact Jacobian
+(:mod:`locoharv.planning.nbv_candidates`, which proposes every candidate). The best feasible
+result is returned when it is within the acceptance tolerance of the goal; otherwise
+``NbvInfeasibleError`` says how far the best feasible pose is from it.
 
-    r = [√A·(p − p_G(ψ));  √B·log(R_G(ψ)ᵀ R);  √W_ψ·(ψ − ψ_pref);  √W_q·(q − q_current);
-         √W_d·max(0, d_min + margin − |p − f|)]
-
-with its exact Jacobian: ∂p/∂q = J_v, ∂e/∂q = J_l⁻¹(e) R_Gᵀ J_ω (J_l the left Jacobian of SO(3)),
-∂p_G/∂ψ = −u × (f − p_G), ∂e/∂ψ = −J_l⁻¹(e) R_Gᵀ u. The best feasible result is returned when it
-is within the acceptance tolerance of the goal; otherwise ``NbvInfeasibleError`` says how far the
-best feasible pose is from it.
+The camera's view (its pose in the hand, field of view and line of sight) is
+:mod:`locoharv.planning.visibility`.
 """
 
 from __future__ import annotations
@@ -58,53 +56,39 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import least_squares
 
 from locoharv.errors import NbvInfeasibleError
-from locoharv.planning.bench import timing_stats
+from locoharv.planning.nbv_candidates import (
+    EXACT_TOL,
+    Candidate,
+    closed_form_candidates,
+    reach_seeds,
+    refined_candidates,
+)
+from locoharv.planning.visibility import Occupancy
 from locoharv.robot import dual_arm_constants as dac
-from locoharv.robot import sensor_constants as sens
 from locoharv.robot import spot_constants as sc
-from locoharv.robot.kinematics import spot_arm_chain
-from locoharv.robot.spot_ik import spot_arm_ik
+from locoharv.robot.transforms import cross, pose
 
 __all__ = [
     "NbvConfig",
     "NbvProblem",
     "NbvSolution",
-    "Occupancy",
-    "benchmark_nbv",
     "build_nbv",
-    "camera_pose_in_hand",
     "hand_goal",
-    "line_of_sight_visibility",
     "solve_nbv",
 ]
 
 _log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-# Occupancy query: world points [m], shape (n, 3) -> occupied flags, shape (n,).
-Occupancy = Callable[[FloatArray], NDArray[np.bool_]]
 IsValid = Callable[[FloatArray], bool]
 
-_CHAIN = spot_arm_chain("hand")
 _SHOULDER_B = np.array(sc.ARM_JOINTS[0].offset)  # sh0/sh1 origin in B [m]
-_HAND_OFFSET_M = sc.HAND_FRAME_OFFSET_M[0]  # wrist centre -> hand origin, along hand x [m]
-# Farthest the wrist centre gets from the shoulder: sh1 -> el0 plus el0 -> wrist centre [m].
-_WRIST_REACH_M = sc.ARM_JOINTS[2].offset[0] + math.hypot(
-    sc.ARM_JOINTS[3].offset[0], sc.ARM_JOINTS[3].offset[2]
-)
 _IDEAL_M = np.array(dac.IDEAL_FRUIT_IN_MOUNT_M)
 _UP_W = np.array([0.0, 0.0, 1.0])
 # A fruit axis tilted less than this from vertical carries no usable yaw [rad].
 _AXIS_MIN_TILT_RAD = math.radians(5.0)
-# A closed-form candidate must reproduce its goal pose this well (a guard, it is ~1e-12) [m, rad].
-_EXACT_TOL = 1e-6
-# The refinement's d_min penalty acts from this far outside d_min, so the result clears it [m].
-_DMIN_MARGIN_M = 1e-3
-# Weight of the d_min penalty residual [1/m²]: 1 mm of violation costs like 3 cm of position.
-_DMIN_WEIGHT = 1e3
 
 
 @dataclass(frozen=True)
@@ -229,7 +213,7 @@ class NbvProblem:
     def goal_at(self, yaw_offset: float) -> FloatArray:
         """The exact goal (standoff 0) at yaw offset ψ [rad], shape ``(4, 4)``."""
         R = _goal_rotation(self.heading_B, self.up_B, yaw_offset)
-        return _pose(R, self.fruit_B - R @ _IDEAL_M)
+        return pose(R, self.fruit_B - R @ _IDEAL_M)
 
 
 @dataclass(frozen=True, eq=False)
@@ -281,13 +265,6 @@ class NbvSolution:
 # --- geometry ---------------------------------------------------------------------------------
 
 
-def _pose(R: FloatArray, p: FloatArray) -> FloatArray:
-    X = np.eye(4)
-    X[:3, :3] = R
-    X[:3, 3] = p
-    return X
-
-
 def _unit(v: FloatArray, what: str) -> FloatArray:
     n = float(np.linalg.norm(v))
     if not n > 1e-12 or not math.isfinite(n):
@@ -304,16 +281,9 @@ def _heading(fruit_B: FloatArray, up_B: FloatArray) -> FloatArray:
     return _unit(d_h, "the horizontal direction to the fruit")
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a × b of two 3-vectors (``np.cross`` costs tens of µs in its axis handling)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
-
-
 def _goal_rotation(heading_B: FloatArray, up_B: FloatArray, yaw: float) -> FloatArray:
     """R_BH with z = up and x = heading turned by ``yaw`` about up (Rodrigues, heading ⟂ up)."""
-    side = _cross(up_B, heading_B)
+    side = cross(up_B, heading_B)
     c, s = math.cos(yaw), math.sin(yaw)
     x = c * heading_B + s * side
     y = c * side - s * heading_B  # = up × x
@@ -357,141 +327,7 @@ def hand_goal(
         raise ValueError(f"fruit_B must be 3 finite numbers [m], got {f}")
     up_B = _rotation(np.asarray(R_WB, dtype=float), "R_WB").T @ _UP_W
     R = _goal_rotation(_heading(f, up_B), up_B, float(yaw_offset))
-    return _pose(R, f - R @ (_IDEAL_M + np.array([standoff_m, 0.0, 0.0])))
-
-
-def camera_pose_in_hand() -> FloatArray:
-    """Pose X_HC of the D435i's depth optical frame in the hand frame, shape ``(4, 4)`` [m].
-
-    Optical convention (RealSense, OpenCV): z forward along the line of sight, x right, y down
-    in the image. The camera looks along the hand's x axis pitched down by θ =
-    ``D435I.pitch_down_deg``, so z_C = (cos θ, 0, −sin θ), x_C = (0, −1, 0) and
-    y_C = z_C × x_C = (−sin θ, 0, −cos θ); its origin is ``D435I.depth_position_in_hand_m``
-    (the same mounting as the twin's ``wrist_depth`` camera).
-    """
-    th = math.radians(sens.D435I.pitch_down_deg)
-    z = np.array([math.cos(th), 0.0, -math.sin(th)])
-    x = np.array([0.0, -1.0, 0.0])
-    return _pose(
-        np.column_stack([x, np.cross(z, x), z]), np.array(sens.D435I.depth_position_in_hand_m)
-    )
-
-
-_X_HC = camera_pose_in_hand()
-# Half field of view of the colour imager, where the detector runs [rad].
-_HALF_FOVY = math.radians(sens.D435I.color_fovy_deg) / 2.0
-_HALF_FOVX = math.atan(sens.D435I.width / sens.D435I.height * math.tan(_HALF_FOVY))
-
-
-def line_of_sight_visibility(
-    camera_W: ArrayLike,
-    target_W: ArrayLike,
-    occupied: Occupancy,
-    step_m: float = 0.01,
-    *,
-    exclude_end_m: float = 0.08,
-) -> float:
-    """Fraction of the camera → target ray that is free in the occupancy map.
-
-    The ray is sampled at n = ⌈(L − e)/Δ⌉ points at the centres of equal steps over its first
-    L − e metres (L = |target − camera|, e = ``exclude_end_m``, Δ = ``step_m``); the last e
-    metres, where the fruit itself is, are not checked. Visibility = 1 − (occupied samples)/n,
-    and 1 when nothing of the ray is left to check.
-
-    Args:
-        camera_W: camera optical centre in the world [m], shape ``(3,)``.
-        target_W: fruit centre in the world [m], shape ``(3,)``.
-        occupied: vectorised occupancy query, points ``(n, 3)`` [m] -> flags ``(n,)``.
-        step_m: sample spacing [m].
-        exclude_end_m: unchecked length at the target end [m].
-
-    Returns:
-        Visibility in [0, 1].
-    """
-    if not step_m > 0:
-        raise ValueError(f"step_m must be > 0 [m], got {step_m}")
-    c = np.asarray(camera_W, dtype=float)
-    t = np.asarray(target_W, dtype=float)
-    length = float(np.linalg.norm(t - c))
-    usable = length - exclude_end_m
-    if usable <= 0.0:
-        return 1.0
-    n = max(1, math.ceil(usable / step_m))
-    s = (np.arange(n) + 0.5) * (usable / n)  # (n,) distances from the camera [m]
-    points = c + s[:, None] * ((t - c) / length)  # (n, 3)
-    hits = np.asarray(occupied(points), dtype=bool)
-    if hits.shape != (n,):
-        raise ValueError(f"occupied must return shape ({n},) for {n} points, got {hits.shape}")
-    return 1.0 - float(np.count_nonzero(hits)) / n
-
-
-def _visibility(problem: NbvProblem, X_BH: FloatArray, occupied: Occupancy | None) -> float:
-    """Visibility of the fruit from the camera at hand pose X_BH: 0 outside the colour FOV."""
-    X_WC = problem.X_WB @ X_BH @ _X_HC
-    target = problem.fruit_W
-    p_C = X_WC[:3, :3].T @ (target - X_WC[:3, 3])
-    if p_C[2] < sens.D435I.min_depth_m or p_C[2] > sens.D435I.max_depth_m:
-        return 0.0
-    if abs(math.atan2(p_C[0], p_C[2])) > _HALF_FOVX or abs(math.atan2(p_C[1], p_C[2])) > _HALF_FOVY:
-        return 0.0
-    if occupied is None:
-        return 1.0
-    cfg = problem.config
-    return line_of_sight_visibility(
-        X_WC[:3, 3],
-        target,
-        occupied,
-        cfg.visibility_step_m,
-        exclude_end_m=cfg.visibility_exclude_m,
-    )
-
-
-# --- SO(3) helpers ----------------------------------------------------------------------------
-
-
-def _vee(M: FloatArray) -> FloatArray:
-    return np.stack(
-        [M[..., 2, 1] - M[..., 1, 2], M[..., 0, 2] - M[..., 2, 0], M[..., 1, 0] - M[..., 0, 1]],
-        axis=-1,
-    )
-
-
-def _angle(R: FloatArray) -> FloatArray:
-    """Rotation angles of R [rad], accurate near 0 and π: atan2(|vee(R − Rᵀ)|/2, (tr R − 1)/2)."""
-    tr = np.trace(R, axis1=-2, axis2=-1)
-    return np.arctan2(0.5 * np.linalg.norm(_vee(R), axis=-1), 0.5 * (tr - 1.0))
-
-
-def _so3_log(R: FloatArray) -> FloatArray:
-    """Rotation vector of one rotation matrix [rad], shape ``(3,)``."""
-    th = float(_angle(R))
-    w = 0.5 * _vee(R)
-    if th < 1e-6:
-        return w * (1.0 + th * th / 6.0)
-    if th < math.pi - 1e-6:
-        return w * (th / math.sin(th))
-    # Near π: the axis from the symmetric part, R + I ≈ 2 a aᵀ.
-    B = 0.5 * (R + np.eye(3))
-    k = int(np.argmax(np.diag(B)))
-    a = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
-    if float(a @ w) < 0:
-        a = -a
-    return th * a
-
-
-def _skew(v: FloatArray) -> FloatArray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _left_jacobian_inv(e: FloatArray) -> FloatArray:
-    """J_l⁻¹(e) = I − ½[e]× + (1/θ² − (1 + cos θ)/(2θ sin θ)) [e]×² (→ 1/12 as θ → 0)."""
-    th = float(np.linalg.norm(e))
-    E = _skew(e)
-    if th < 1e-4:
-        coef = 1.0 / 12.0 + th * th / 720.0
-    else:
-        coef = 1.0 / (th * th) - (1.0 + math.cos(th)) / (2.0 * th * math.sin(th))
-    return np.eye(3) - 0.5 * E + coef * (E @ E)
+    return pose(R, f - R @ (_IDEAL_M + np.array([standoff_m, 0.0, 0.0])))
 
 
 # --- build ------------------------------------------------------------------------------------
@@ -566,12 +402,12 @@ def build_nbv(
     for s in sorted(cfg.standoff_offsets_m, key=abs):
         for yaw in yaws:
             R = _goal_rotation(heading, up_B, float(yaw))
-            poses.append(_pose(R, f - R @ (_IDEAL_M + np.array([s, 0.0, 0.0]))))
+            poses.append(pose(R, f - R @ (_IDEAL_M + np.array([s, 0.0, 0.0]))))
             yaw_of.append(float(yaw))
             standoff_of.append(float(s))
     R_pref = _goal_rotation(heading, up_B, yaw_pref)
     arrays = [
-        _pose(R_pref, f - R_pref @ _IDEAL_M),
+        pose(R_pref, f - R_pref @ _IDEAL_M),
         f,
         X,
         q,
@@ -605,213 +441,6 @@ def build_nbv(
 # --- solve ------------------------------------------------------------------------------------
 
 
-@dataclass
-class _Candidate:
-    q: FloatArray
-    X: FloatArray
-    yaw: float
-    standoff: float
-    cost: float
-    pos_err: float
-    ori_err: float
-    visibility: float
-    score: float
-    refined: bool
-
-
-def _errors(problem: NbvProblem, X: FloatArray, yaws: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Position [m] and orientation [rad] errors of poses ``(k, 4, 4)`` from the goal at ψ_k."""
-    goals = {float(y): problem.goal_at(float(y)) for y in np.unique(yaws)}
-    G = np.array([goals[float(y)] for y in yaws])  # (k, 4, 4)
-    pos = np.linalg.norm(X[:, :3, 3] - G[:, :3, 3], axis=-1)
-    ori = _angle(np.swapaxes(G[:, :3, :3], -1, -2) @ X[:, :3, :3])
-    return pos, ori
-
-
-def _score(problem: NbvProblem, cost: float, vis: float, yaw: float, q: FloatArray) -> float:
-    cfg = problem.config
-    dq = q - problem.q_current
-    return (
-        cost
-        + cfg.visibility_weight * (1.0 - vis)
-        + cfg.yaw_weight * (yaw - problem.yaw_preferred_rad) ** 2
-        + cfg.joint_weight * float(dq @ dq)
-    )
-
-
-def _closed_form_candidates(
-    problem: NbvProblem, occupied: Occupancy | None
-) -> tuple[list[_Candidate], int]:
-    """Every closed-form IK branch of every candidate goal that meets d_min and min visibility.
-
-    Returns:
-        The candidates, and how many IK solutions there were in all.
-    """
-    cfg = problem.config
-    Qs, yaws, standoffs, vis_of = [], [], [], []
-    for X_goal, yaw, s in zip(problem.goal_poses, problem.goal_yaw_offsets, problem.goal_standoffs):
-        if np.linalg.norm(X_goal[:3, 3] - problem.fruit_B) < cfg.d_min_m:
-            continue
-        Q = spot_arm_ik(X_goal, q_ref=problem.q_current)
-        if not len(Q):
-            continue
-        v = _visibility(problem, X_goal, occupied)
-        Qs.append(Q)
-        yaws += [float(yaw)] * len(Q)
-        standoffs += [float(s)] * len(Q)
-        vis_of += [v] * len(Q)
-    if not Qs:
-        return [], 0
-    Q_all = np.concatenate(Qs)  # (k, 6)
-    X_all = _CHAIN.fk(Q_all)  # (k, 4, 4)
-    yaw_arr = np.array(yaws)
-    s_arr = np.array(standoffs)
-    pos, ori = _errors(problem, X_all, yaw_arr)
-    cfg = problem.config
-    cost = cfg.position_weight * pos**2 + cfg.orientation_weight * ori**2
-    out = []
-    for i in range(len(Q_all)):
-        # Guard: a closed-form branch must reproduce its own goal (|s| from the s = 0 goal).
-        if abs(pos[i] - abs(s_arr[i])) > _EXACT_TOL or ori[i] > _EXACT_TOL:
-            _log.warning("spot_arm_ik branch misses its goal by %.3g m, %.3g rad", pos[i], ori[i])
-            continue
-        if vis_of[i] < cfg.min_visibility:
-            continue
-        out.append(
-            _Candidate(
-                Q_all[i],
-                X_all[i],
-                yaw_arr[i],
-                s_arr[i],
-                float(cost[i]),
-                float(pos[i]),
-                float(ori[i]),
-                vis_of[i],
-                _score(problem, float(cost[i]), vis_of[i], yaw_arr[i], Q_all[i]),
-                False,
-            )
-        )
-    return out, len(Q_all)
-
-
-def _reach_seeds(problem: NbvProblem) -> list[FloatArray]:
-    """IK of the preferred goal pulled into reach along shoulder → wrist centre (same rotation)."""
-    X = problem.X_BH_goal.copy()
-    W = X[:3, 3] - _HAND_OFFSET_M * X[:3, 0]
-    v = W - _SHOULDER_B
-    r = float(np.linalg.norm(v))
-    if r > 0.995 * _WRIST_REACH_M:
-        X[:3, 3] = _SHOULDER_B + v * (0.995 * _WRIST_REACH_M / r) + _HAND_OFFSET_M * X[:3, 0]
-    Q = spot_arm_ik(X, q_ref=problem.q_current)
-    return [q for q in Q[:2]]
-
-
-Residual = Callable[[FloatArray], FloatArray]
-
-
-def _weighted_residual(problem: NbvProblem) -> tuple[Residual, Residual]:
-    """The refinement's residual r(x) ``(14,)`` and Jacobian ∂r/∂x ``(14, 7)``, x = (q, ψ).
-
-    Rows: √A·(p − p_G(ψ)) [3], √B·log(R_G(ψ)ᵀ R) [3], √W_ψ·(ψ − ψ_pref) [1],
-    √W_q·(q − q_current) [6] and the d_min hinge [1] (module docstring).
-    """
-    cfg = problem.config
-    wa, wb = math.sqrt(cfg.position_weight), math.sqrt(cfg.orientation_weight)
-    wy, wq = math.sqrt(cfg.yaw_weight), math.sqrt(cfg.joint_weight)
-    wd = math.sqrt(_DMIN_WEIGHT)
-    f, u = problem.fruit_B, problem.up_B
-    d_act = cfg.d_min_m + _DMIN_MARGIN_M
-    cache: dict[bytes, tuple] = {}
-
-    def parts(x: FloatArray) -> tuple:
-        key = x.tobytes()
-        if key in cache:  # least_squares asks for r and J at the same x
-            return cache[key]
-        q, yaw = x[:6], float(x[6])
-        X, J = _CHAIN.fk_and_jacobian(q)
-        G = problem.goal_at(yaw)
-        R_G = G[:3, :3]
-        e = _so3_log(R_G.T @ X[:3, :3])
-        p = X[:3, 3]
-        dp = p - G[:3, 3]
-        rel = p - f
-        dist = float(np.linalg.norm(rel))
-        cache.clear()
-        cache[key] = (q, yaw, J, G, R_G, e, dp, rel, dist)
-        return cache[key]
-
-    def residual(x: FloatArray) -> FloatArray:
-        q, yaw, _, _, _, e, dp, _, dist = parts(x)
-        return np.concatenate(
-            [
-                wa * dp,
-                wb * e,
-                [wy * (yaw - problem.yaw_preferred_rad)],
-                wq * (q - problem.q_current),
-                [wd * max(0.0, d_act - dist)],
-            ]
-        )
-
-    def jacobian(x: FloatArray) -> FloatArray:
-        _, _, J, G, R_G, e, _, rel, dist = parts(x)
-        Jli = _left_jacobian_inv(e) @ R_G.T
-        out = np.zeros((14, 7))
-        out[0:3, :6] = wa * J[:3]
-        out[0:3, 6] = wa * _cross(u, f - G[:3, 3])
-        out[3:6, :6] = wb * (Jli @ J[3:])
-        out[3:6, 6] = -wb * (Jli @ u)
-        out[6, 6] = wy
-        out[7:13, :6] = wq * np.eye(6)
-        if dist < d_act and dist > 1e-12:
-            out[13, :6] = -wd * (rel / dist) @ J[:3]
-        return out
-
-    return residual, jacobian
-
-
-def _refine(problem: NbvProblem, q0: FloatArray, yaw0: float) -> tuple[FloatArray, float]:
-    """Bounded trust-region least squares over (q, ψ) from (q0, ψ0): joint limits, yaw window."""
-    residual, jacobian = _weighted_residual(problem)
-    w = problem.config.yaw_window_rad
-    lo = np.append(_CHAIN.lower, -w)
-    hi = np.append(_CHAIN.upper, w)
-    x0 = np.clip(np.append(q0, yaw0), lo, hi)
-    res = least_squares(
-        residual,
-        x0,
-        jac=jacobian,
-        bounds=(lo, hi),
-        method="trf",
-        xtol=1e-10,
-        ftol=1e-12,
-        gtol=1e-10,
-        max_nfev=100,
-    )
-    x = np.clip(res.x, lo, hi)
-    return x[:6], float(x[6])
-
-
-def _refined_candidates(
-    problem: NbvProblem, seeds: list[tuple[FloatArray, float]], occupied: Occupancy | None
-) -> list[_Candidate]:
-    cfg = problem.config
-    out = []
-    for q0, yaw0 in seeds:
-        q, yaw = _refine(problem, q0, yaw0)
-        X = _CHAIN.fk(q)
-        pos, ori = (float(v[0]) for v in _errors(problem, X[None], np.array([yaw])))
-        cost = cfg.position_weight * pos**2 + cfg.orientation_weight * ori**2
-        v = _visibility(problem, X, occupied)
-        if np.linalg.norm(X[:3, 3] - problem.fruit_B) < cfg.d_min_m or v < cfg.min_visibility:
-            continue
-        out.append(
-            _Candidate(
-                q, X, yaw, math.nan, cost, pos, ori, v, _score(problem, cost, v, yaw, q), True
-            )
-        )
-    return out
-
-
 def solve_nbv(
     problem: NbvProblem,
     is_valid: IsValid | None = None,
@@ -840,12 +469,12 @@ def solve_nbv(
     t0 = time.perf_counter()
     cfg = problem.config
     occ = occupied if occupied is not None else problem.occupied
-    cands, n_ik = _closed_form_candidates(problem, occ)
+    cands, n_ik = closed_form_candidates(problem, occ)
     n_total = n_ik
     checks = rejected = 0
     valid_cache: dict[bytes, bool] = {}
 
-    def check(c: _Candidate) -> bool:
+    def check(c: Candidate) -> bool:
         nonlocal checks, rejected
         if is_valid is None:
             return True
@@ -865,9 +494,9 @@ def solve_nbv(
         if best is not None:
             seeds.append((best.q, best.yaw))
             seeds += [(c.q, c.yaw) for c in cands if c is not best][: cfg.refine_seeds - 1]
-        seeds += [(q, problem.yaw_preferred_rad) for q in _reach_seeds(problem)]
+        seeds += [(q, problem.yaw_preferred_rad) for q in reach_seeds(problem)]
         seeds.append((problem.q_current, problem.yaw_preferred_rad))
-        refined = _refined_candidates(problem, seeds[: max(cfg.refine_seeds, 1)], occ)
+        refined = refined_candidates(problem, seeds[: max(cfg.refine_seeds, 1)], occ)
         n_total += len(refined)
         n_feasible += len(refined)
         for c in sorted(refined, key=lambda c: c.score):
@@ -917,7 +546,7 @@ def solve_nbv(
         solve_time_s=elapsed,
         yaw_offset_rad=best.yaw,
         standoff_m=best.standoff,
-        exact=best.pos_err <= _EXACT_TOL and best.ori_err <= _EXACT_TOL,
+        exact=best.pos_err <= EXACT_TOL and best.ori_err <= EXACT_TOL,
         refined=best.refined,
         score=best.score,
         collision_checks=checks,
@@ -935,67 +564,3 @@ def solve_nbv(
         if raise_on_failure:
             raise NbvInfeasibleError(best.pos_err, best.ori_err, reason, q=best.q)
     return sol
-
-
-# --- benchmark --------------------------------------------------------------------------------
-
-
-def _exactly_reachable(problem: NbvProblem) -> bool:
-    """Whether some exact goal (standoff 0, any sampled yaw) has a closed-form solution."""
-    return any(
-        len(spot_arm_ik(X)) > 0
-        for X, s in zip(problem.goal_poses, problem.goal_standoffs)
-        if s == 0.0
-    )
-
-
-def benchmark_nbv(n: int = 200, seed: int = 0) -> dict[str, object]:
-    """Time ``build_nbv`` + ``solve_nbv`` over random reachable fruit in front of the robot.
-
-    The body stands level at ``STANDING_HEIGHT_M`` at the world origin, the arm in its ready
-    pose; fruit are drawn uniformly 0.8–1.6 m ahead of the body origin, ±0.3 m to the side and
-    0.7–1.6 m above the ground, and kept when some candidate goal has a closed-form solution
-    (reachable), until ``n`` are kept. The rejected ones (the box's far, high corners) are timed
-    too, as the refinement path (``out_of_reach``). A ground-plane occupancy (z < 0) exercises
-    the visibility rays; no collision check is passed.
-
-    Args:
-        n: reachable targets to time.
-        seed: seed of the ``numpy`` generator drawing the fruit.
-
-    Returns:
-        ``{"median_ms", "p95_ms", "success_rate", "n", "box_reachable_fraction",
-        "out_of_reach": {"median_ms", "p95_ms", "success_rate"}}``; times in [ms], success of
-        an out-of-reach fruit meaning a feasible pose within the acceptance tolerance.
-    """
-    rng = np.random.default_rng(seed)
-    X_WB = np.eye(4)
-    X_WB[2, 3] = sc.STANDING_HEIGHT_M
-    q0 = np.array(sc.ARM_READY_Q)
-
-    def ground(points: FloatArray) -> NDArray[np.bool_]:
-        return points[:, 2] < 0.0
-
-    times: list[float] = []
-    far_times: list[float] = []
-    ok = far_ok = 0
-    drawn = 0
-    while len(times) < n and drawn < 20 * n:
-        drawn += 1
-        fruit_W = np.array([rng.uniform(0.8, 1.6), rng.uniform(-0.3, 0.3), rng.uniform(0.7, 1.6)])
-        fruit_B = fruit_W - X_WB[:3, 3]
-        t0 = time.perf_counter()
-        problem = build_nbv(fruit_B, X_WB, q0, occupied=ground)
-        sol = solve_nbv(problem, raise_on_failure=False)
-        dt = time.perf_counter() - t0
-        if _exactly_reachable(problem):
-            times.append(dt)
-            ok += sol.success and sol.exact
-        elif len(far_times) < n:
-            far_times.append(dt)
-            far_ok += sol.success
-    out: dict[str, object] = dict(timing_stats(times, ok))
-    out["n"] = len(times)
-    out["box_reachable_fraction"] = len(times) / max(drawn, 1)
-    out["out_of_reach"] = timing_stats(far_times, far_ok)
-    return out

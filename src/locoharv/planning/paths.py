@@ -10,11 +10,12 @@
 3. then OMPL's path simplifier, rope shortcutting and then vertex reduction, after which every
    edge is checked again and the endpoints are exactly q_start and q_goal.
 
-Why that simplifier: on 60 blocked left-arm problems (``benchmark_paths``' obstacle) the raw
-RRTConnect path (5.9 waypoints, 6.5 rad long) time-parameterises to 2.05 s on average; rope
-shortcutting + vertex reduction gives 3.9 waypoints, 4.4 rad and 1.29 s in 3.6 ms (median),
-``simplifyMax`` 3.6 waypoints, 4.4 rad and 1.27 s in 14 ms, vertex reduction alone 1.44 s in
-0.9 ms. Every corner is a stop in ``time_parameterize``, so fewer corners is faster motion.
+Why that simplifier: on 60 blocked left-arm problems (the obstacle of
+``experiments.bench_planning_parts.benchmark_paths``) the raw RRTConnect path (5.9 waypoints,
+6.5 rad long) time-parameterises to 2.05 s on average; rope shortcutting + vertex reduction gives
+3.9 waypoints, 4.4 rad and 1.29 s in 3.6 ms (median), ``simplifyMax`` 3.6 waypoints, 4.4 rad and
+1.27 s in 14 ms, vertex reduction alone 1.44 s in 0.9 ms. Every corner is a stop in
+``time_parameterize``, so fewer corners is faster motion.
 
 Validity is the caller's (``planning/collision.py`` or a test's lambda): the planner only ever
 sees ``is_valid(q)`` and, optionally, ``check_motion(q_a, q_b)``. Sampled edges prove the
@@ -49,7 +50,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from locoharv.errors import PathPlanningError, UnknownNameError
+from locoharv.errors import FailureKind, PathPlanningError, UnknownNameError
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.arms import ARMS, arm_joints
@@ -59,7 +60,6 @@ __all__ = [
     "JointPath",
     "PathConfig",
     "arm_limits",
-    "benchmark_paths",
     "plan_path",
     "plan_trajectory",
 ]
@@ -386,11 +386,12 @@ def plan_path(
                 arm,
                 f"{label} outside the joint limits ({names[j]} = {q[j]:.4f} rad, "
                 f"limits [{lo[j]:.4f}, {hi[j]:.4f}])",
+                FailureKind.LIMITS,
             )
     if not is_valid(qs.copy()):
-        raise PathPlanningError(arm, "start in collision")
+        raise PathPlanningError(arm, "start in collision", FailureKind.COLLISION)
     if not is_valid(qg.copy()):
-        raise PathPlanningError(arm, "goal in collision")
+        raise PathPlanningError(arm, "goal in collision", FailureKind.COLLISION)
 
     step = config.max_step_rad
 
@@ -414,7 +415,9 @@ def plan_path(
             arm, "the planned path failed its collision re-check (is is_valid deterministic?)"
         ) from None
     if waypoints is None:
-        raise PathPlanningError(arm, f"no path found in {config.planner_time_s:g} s")
+        raise PathPlanningError(
+            arm, f"no path found in {config.planner_time_s:g} s", FailureKind.TIMEOUT
+        )
     return done(waypoints, "rrtconnect")
 
 
@@ -454,88 +457,3 @@ def plan_trajectory(
     """
     path = plan_path(arm, q_start, q_goal, is_valid, lower, upper, config, check_motion)
     return time_parameterize(path.waypoints, vel_limits, acc_limits, joint_names=path.joint_names)
-
-
-def _benchmark_obstacle(lower: FloatArray, upper: FloatArray) -> ValidityFn:
-    """A pillar in joint space: the middle 40 % of the first two joints' ranges, any other joint.
-
-    Plain float arithmetic (about 1 µs a check), so that the benchmark times the planner rather
-    than the obstacle.
-    """
-    c0, c1 = (0.5 * (lower[:2] + upper[:2])).tolist()
-    h0, h1 = (0.2 * (upper[:2] - lower[:2])).tolist()
-
-    def is_valid(q: np.ndarray) -> bool:
-        return abs(float(q[0]) - c0) >= h0 or abs(float(q[1]) - c1) >= h1
-
-    return is_valid
-
-
-def benchmark_paths(n: int = 200, seed: int = 0) -> dict[str, float]:
-    """Speed and success of ``plan_path`` for the left arm around a synthetic obstacle.
-
-    The obstacle is a pillar in joint space (the middle 40 % of the ranges of the first two
-    joints, for any value of the others); start and goal are uniform among valid configurations,
-    so a path always exists and about a third of the pairs need RRTConnect.
-
-    Args:
-        n: number of start/goal pairs.
-        seed: seed of the pair sampler and of OMPL.
-
-    Returns:
-        ``median_ms`` and ``p95_ms`` of ``plan_path`` wall time [ms], ``success_rate`` in
-        [0, 1], ``rrtconnect_rate``, the fraction of successes that needed RRTConnect, and
-        ``rrtconnect_median_ms``, the median time of those [ms]. With close to half the pairs
-        needing RRTConnect the overall median falls between the two modes (straight about
-        0.3 ms, RRTConnect about 3 ms), so ``rrtconnect_median_ms`` is the steadier number.
-        ``checks_per_plan_median`` is the median number of ``is_valid`` calls per plan: times
-        the collision checker's cost per check it gives that checker's share of the time.
-    """
-    arm = "left_arm"
-    lower, upper = np.array(dac.LEFT_ARM.lower), np.array(dac.LEFT_ARM.upper)
-    obstacle = _benchmark_obstacle(lower, upper)
-    checks = 0
-
-    def is_valid(q: np.ndarray) -> bool:
-        nonlocal checks
-        checks += 1
-        return obstacle(q)
-
-    rng = np.random.default_rng(seed)
-
-    def sample() -> FloatArray:
-        while True:
-            q = rng.uniform(lower, upper)
-            if is_valid(q):
-                return q
-
-    times_ms: list[float] = []
-    rrt_times_ms: list[float] = []
-    checks_per_plan: list[int] = []
-    successes = 0
-    for i in range(n):
-        q_start, q_goal = sample(), sample()
-        checks = 0
-        t = time.perf_counter()
-        try:
-            path = plan_path(
-                arm, q_start, q_goal, is_valid, lower, upper, PathConfig(seed=seed + i)
-            )
-        except PathPlanningError as e:
-            logger.info("benchmark pair %d failed: %s", i, e)
-        else:
-            successes += 1
-            if path.method == "rrtconnect":
-                rrt_times_ms.append((time.perf_counter() - t) * 1e3)
-        times_ms.append((time.perf_counter() - t) * 1e3)
-        checks_per_plan.append(checks)
-    if not times_ms:
-        return {k: math.nan for k in ("median_ms", "p95_ms", "success_rate", "rrtconnect_rate")}
-    return {
-        "median_ms": float(np.median(times_ms)),
-        "p95_ms": float(np.percentile(times_ms, 95)),
-        "success_rate": successes / n,
-        "rrtconnect_rate": len(rrt_times_ms) / successes if successes else math.nan,
-        "rrtconnect_median_ms": float(np.median(rrt_times_ms)) if rrt_times_ms else math.nan,
-        "checks_per_plan_median": float(np.median(checks_per_plan)),
-    }

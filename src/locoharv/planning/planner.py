@@ -8,8 +8,10 @@
    mount frame, every arm step from Problem (2) and a checked path, with the step's grasp
    contacts allowed.
 
-It takes a compiled model and plain names, never the simulator: the mission gives it the
-current state (``set_state``) and the fruit from motion capture or perception.
+It takes a compiled model and plain names, never the simulator. Every call takes a
+:class:`~locoharv.planning.scene.PlanningScene` (robot joints and body pose, the obstacle world,
+the target's bodies): nothing about the world persists between calls. ``plan_view`` returns a
+view whose ``scene`` already has the Spot arm at the view, for ``plan_harvest``.
 """
 
 from __future__ import annotations
@@ -30,11 +32,11 @@ from locoharv.planning.collision import (
     PINCHER_BODIES,
     AllowedCollisions,
     CollisionChecker,
-    OccupancyQuery,
 )
 from locoharv.planning.dual_arm_ik import build_ik, solve_ik
 from locoharv.planning.nbv import NbvConfig, NbvSolution, build_nbv, solve_nbv
 from locoharv.planning.paths import PathConfig, arm_limits, plan_path
+from locoharv.planning.scene import FruitBodies, PlanningScene
 from locoharv.planning.sequence import (
     HARVEST_SEQUENCE,
     FruitTarget,
@@ -48,27 +50,11 @@ from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
 from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
-__all__ = ["FruitBodies", "PlannerConfig", "TriManualPlanner", "ViewPlan"]
+__all__ = ["PlannerConfig", "TriManualPlanner", "ViewPlan"]
 
 logger = logging.getLogger(__name__)
 
 IsValid = Callable[[NDArray[np.float64]], bool]
-
-
-@dataclass(frozen=True)
-class FruitBodies:
-    """Names of the target fruit's bodies in the model, for the grasp's allowed contacts.
-
-    Attributes:
-        fruit: the target fruit's body ("" when the model has none, e.g. on hardware).
-        peduncle: its stem's bodies.
-        neighbours: the other fruit's bodies and stems. They hang free and give way, so the
-            planner lets the arms push them by up to ``PlannerConfig.neighbour_push_m``.
-    """
-
-    fruit: str
-    peduncle: tuple[str, ...]
-    neighbours: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -106,86 +92,122 @@ class PlannerConfig:
 
 @dataclass(frozen=True)
 class ViewPlan:
-    """The NBV solution and the Spot arm trajectory that reaches it."""
+    """The NBV solution and the Spot arm trajectory that reaches it.
+
+    Attributes:
+        nbv: Problem (1)'s solution.
+        trajectory: the Spot arm's collision-checked trajectory to it.
+        planning_time_s: wall time of the call [s].
+        scene: the call's scene with the Spot arm at the view (for ``plan_harvest``).
+    """
 
     nbv: NbvSolution
     trajectory: JointTrajectory
     planning_time_s: float
+    scene: PlanningScene
 
 
 class TriManualPlanner:
-    """Plans the Spot arm's view and the dual arm's harvest over one collision checker."""
+    """Plans the Spot arm's view and the dual arm's harvest, each call on the scene it is given.
 
-    def __init__(
-        self,
-        model: mujoco.MjModel,
-        config: PlannerConfig | None = None,
-        occupancy: OccupancyQuery | None = None,
-    ) -> None:
+    Args:
+        model: the planning model (robot and the obstacle world whose state scenes give).
+        config: planner settings.
+    """
+
+    def __init__(self, model: mujoco.MjModel, config: PlannerConfig | None = None) -> None:
         self.config = config or PlannerConfig()
-        self.checker = CollisionChecker(
-            model, occupancy=occupancy, margin_m=self.config.clearance_m
-        )
-        self._base_acm = self.checker.acm
+        self._checker = CollisionChecker(model, margin_m=self.config.clearance_m)
+        self._base_acm = self._checker.acm
+        self._qpos0 = np.array(model.qpos0, dtype=float)
+        self._applied: PlanningScene | None = None
 
-    def set_state(self, qpos: ArrayLike) -> None:
-        """Copy the robot's and the world's current state (``data.qpos``) into the checker."""
-        self.checker.set_state(np.asarray(qpos, dtype=float))
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The planning model (a private copy; scenes give its configuration)."""
+        return self._checker.model
+
+    @property
+    def sequence_config(self) -> SequenceConfig:
+        """The harvest sequence's geometry and timing."""
+        return self.config.sequence
+
+    def _apply(self, scene: PlanningScene, force: bool = False) -> None:
+        """Put the checker in ``scene``'s state (the only way state reaches it)."""
+        if scene is self._applied and not force:
+            return
+        c = self._checker
+        c.set_state(self._qpos0 if scene.world_qpos is None else scene.world_qpos)
+        for arm, q in scene.arms.items():
+            if arm in c.arms:
+                c.set_arm(arm, q)
+        if scene.joints:
+            c.set_joints(scene.joints)
+        if scene.occupancy is not c.occupancy:
+            c.set_occupancy(scene.occupancy)
+        c.set_acm(self._base_acm)
+        c.set_compliant((), 0.0)
+        self._applied = scene
+
+    def arm_validity(self, scene: PlanningScene, arm: str) -> IsValid:
+        """``is_valid(q)``: whether ``arm`` at ``q`` is collision-free in ``scene`` (the other
+        arms where the scene has them), with the planner's clearance."""
+        check = self._checker.arm_validity(arm)
+
+        def is_valid(q: NDArray[np.float64]) -> bool:
+            self._apply(scene)
+            return check(q)
+
+        return is_valid
 
     # ------------------------------------------------------------------ NBV
     def plan_view(
         self,
+        scene: PlanningScene,
         fruit_B: ArrayLike,
-        X_WB: ArrayLike,
-        q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None = None,
-        fruit_bodies: FruitBodies | None = None,
         fruit_length_m: float | None = None,
     ) -> ViewPlan:
-        """Problem (1) and the Spot arm's path to it.
+        """Problem (1) and the Spot arm's path to it, from the scene's Spot arm and body pose.
 
-        With ``fruit_bodies`` and ``fruit_length_m``, a view is only taken if the pincher can
-        also reach its pre-grasp and grasp from it, collision-free (at one of the grasp heights
-        :func:`~locoharv.planning.sequence.plan_harvest` tries): among the NBV's yaw and standoff
-        candidates, the first in score order that leaves the stem reachable, e.g. with a branch
-        that slopes past the stem on one side. If no candidate does, the plain NBV is returned
-        (the harvest plan then reports why).
+        With ``fruit_length_m``, a view is only taken if the pincher can also reach its
+        pre-grasp and grasp from it, collision-free (at one of the grasp heights
+        :func:`~locoharv.planning.sequence.plan_harvest` tries, the scene's ``fruit`` bodies
+        allowed): among the NBV's yaw and standoff candidates, the first in score order that
+        leaves the stem reachable. If none does, the plain NBV is returned (the harvest plan
+        then reports why).
 
         Raises:
             NbvInfeasibleError: no feasible view close enough to the goal.
             PathPlanningError: no collision-free path to it.
         """
         t0 = time.perf_counter()
-        self.checker.set_acm(self._base_acm)
-        neighbours = fruit_bodies.neighbours if fruit_bodies is not None else ()
-        self.checker.set_compliant(neighbours, self.config.neighbour_push_m)
+        self._apply(scene, force=True)
+        self._checker.set_compliant(scene.fruit.neighbours, self.config.neighbour_push_m)
         try:
-            return self._plan_view(
-                fruit_B, X_WB, q_spot, fruit_axis_B, fruit_bodies, fruit_length_m, t0
-            )
+            return self._plan_view(scene, fruit_B, fruit_axis_B, fruit_length_m, t0)
         finally:
-            self.checker.set_compliant((), 0.0)
+            self._checker.set_compliant((), 0.0)
 
     def _plan_view(
         self,
+        scene: PlanningScene,
         fruit_B: ArrayLike,
-        X_WB: ArrayLike,
-        q_spot: ArrayLike,
         fruit_axis_B: ArrayLike | None,
-        fruit_bodies: FruitBodies | None,
         fruit_length_m: float | None,
         t0: float,
     ) -> ViewPlan:
-        spot_ok = self.checker.arm_validity("spot_arm")
-        problem = build_nbv(fruit_B, X_WB, q_spot, self.config.nbv, fruit_axis_B)
-        occ = self.checker.occupancy
+        spot_ok = self._checker.arm_validity("spot_arm")
+        q_spot = scene.arm("spot_arm")
+        problem = build_nbv(fruit_B, scene.X_WB, q_spot, self.config.nbv, fruit_axis_B)
+        occ = self._checker.occupancy
         occupied = None if occ is None else occ.occupied
         solution = None
-        if fruit_bodies is not None and fruit_length_m is not None:
+        if fruit_length_m is not None:
             fruit = (np.asarray(fruit_B, dtype=float), fruit_axis_B, float(fruit_length_m))
 
             def harvestable(q: np.ndarray) -> bool:
-                return spot_ok(q) and self._pinch_feasible(q, *fruit, fruit_bodies)
+                return spot_ok(q) and self._pinch_feasible(q, *fruit, scene.fruit)
 
             try:
                 solution = solve_nbv(problem, is_valid=harvestable, occupied=occupied)
@@ -194,7 +216,8 @@ class TriManualPlanner:
         if solution is None:
             solution = solve_nbv(problem, is_valid=spot_ok, occupied=occupied)
         traj = self._path("spot_arm", np.asarray(q_spot, dtype=float), solution.q, spot_ok)
-        return ViewPlan(solution, traj, time.perf_counter() - t0)
+        elapsed = time.perf_counter() - t0
+        return ViewPlan(solution, traj, elapsed, scene.with_arm("spot_arm", solution.q))
 
     def _pinch_feasible(
         self,
@@ -206,7 +229,7 @@ class TriManualPlanner:
     ) -> bool:
         """Whether, with the Spot arm at ``q_spot``, the left arm reaches its pre-grasp and
         grasp collision-free (the right arm extended), at some grasp height."""
-        c = self.checker
+        c = self._checker
         saved = {arm: c.arm_q(arm) for arm in ("spot_arm", "left_arm", "right_arm")}
         X_BM = arm_chain("spot_arm").fk(q_spot)
         R, p = X_BM[:3, :3], X_BM[:3, 3]
@@ -249,17 +272,20 @@ class TriManualPlanner:
     # ------------------------------------------------------------- harvest
     def plan_harvest(
         self,
+        scene: PlanningScene,
         fruit: FruitTarget,
-        fruit_bodies: FruitBodies,
-        q_small: Mapping[str, ArrayLike],
         sequence: Sequence[Step] = HARVEST_SEQUENCE,
     ) -> HarvestPlan:
-        """The harvest sequence for ``fruit`` (in the mount frame M, with the Spot arm where the
-        checker's state has it), from the small arms' joints ``q_small``.
+        """The harvest sequence for ``fruit`` (in the mount frame M, with the Spot arm where
+        ``scene`` has it), from the scene's small-arm joints, the scene's ``fruit`` bodies
+        allowed as grasp contacts.
 
         Raises:
-            SequenceStepError: a step cannot be planned; names the step and why.
+            SequenceStepError: a step cannot be planned; names the step, why and its ``kind``.
         """
+        self._apply(scene, force=True)
+        fruit_bodies = scene.fruit
+        q_small = {arm: scene.arm(arm) for arm in ("left_arm", "right_arm")}
         grasp_acm = {
             "pincher_peduncle": self._base_acm.allow_all(PINCHER_BODIES, fruit_bodies.peduncle),
             "pincher_fruit": self._base_acm.allow_all(
@@ -277,11 +303,11 @@ class TriManualPlanner:
             acm = self._base_acm
             for name in allow:
                 acm = AllowedCollisions(acm.pairs | grasp_acm[name].pairs)
-            self.checker.set_acm(acm)
+            self._checker.set_acm(acm)
             for other, q in q_by_arm.items():
                 if other != arm:
-                    self.checker.set_arm(other, q)
-            return self.checker.arm_validity(arm)
+                    self._checker.set_arm(other, q)
+            return self._checker.arm_validity(arm)
 
         def path(
             arm: str,
@@ -295,10 +321,10 @@ class TriManualPlanner:
         # The cage moves open (fingers splayed) in every arm step up to the encircle; it is
         # checked so (splayed fingers reach wider than straight ones).
         fingers = [f"right_finger{i}" for i in range(3)]
-        saved = self.checker.qpos
+        saved = self._checker.qpos
         if any(s.name in ("right_pre_encircle", "right_encircle") for s in sequence):
-            self.checker.set_joints({f: dac.CAGE_CLOSE_RANGE_RAD[0] for f in fingers})
-        self.checker.set_compliant(fruit_bodies.neighbours, self.config.neighbour_push_m)
+            self._checker.set_joints({f: dac.CAGE_CLOSE_RANGE_RAD[0] for f in fingers})
+        self._checker.set_compliant(fruit_bodies.neighbours, self.config.neighbour_push_m)
         try:
             return plan_harvest(
                 fruit,
@@ -309,10 +335,10 @@ class TriManualPlanner:
                 tuple(sequence),
             )
         finally:
-            self.checker.set_acm(self._base_acm)
-            self.checker.set_compliant((), 0.0)
-            m = self.checker.model
-            self.checker.set_joints(
+            self._checker.set_acm(self._base_acm)
+            self._checker.set_compliant((), 0.0)
+            m = self._checker.model
+            self._checker.set_joints(
                 {f: float(saved[m.jnt_qposadr[m.joint(f).id]]) for f in fingers}
             )
 
@@ -322,7 +348,7 @@ class TriManualPlanner:
         chain = arm_chain(arm)
         vel, acc = arm_limits(arm)
         paths = self.config.paths
-        check = self.checker.motion_validity(arm, paths.max_step_rad)
+        check = self._checker.motion_validity(arm, paths.max_step_rad)
         start = q_a
         if not is_valid(q_a):
             start = self._repair_start(arm, q_a, is_valid)
@@ -344,7 +370,7 @@ class TriManualPlanner:
         the clearance and is reached by a straight move no deeper than that (as MoveIt's
         start-state repair). Returns ``q_a`` when there is none, for the path planner to report.
         """
-        c = self.checker
+        c = self._checker
         # The physics holds a touching arm within a millimetre or two of a surface; deeper
         # is not a state an arm gets into by itself.
         touch = -self.config.start_repair_depth_m

@@ -36,7 +36,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.errors import LocoHarvError, SequenceStepError
+from locoharv.errors import FailureKind, LocoHarvError, SequenceStepError
 from locoharv.planning.dual_arm_ik import build_ik, solve_ik
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
@@ -73,9 +73,10 @@ class Step:
         target: ``folded``, ``carry`` (folded with a fruit in the cage), ``extended`` (joint
             space) or a task-space target name.
         end_effector: ``pincher``, ``cage`` or ``roll`` for end-effector steps.
-        value: end-effector command: close fraction in [0, 1], or roll angle [rad]
-            (``None`` for the roll steps: ``ready_roll`` turns the cage to −½ the detach angle,
-            ``rotate`` to +½, so the twist is the whole configured angle).
+        value: end-effector command: close fraction in [0, 1], or roll angle [rad].
+        detach_fraction: for a roll step instead of ``value``: the command as a fraction of
+            ``SequenceConfig.detach_roll_rad`` (``ready_roll`` −½, ``rotate`` +½, so the twist
+            is the whole configured angle).
         allow: which grasp contacts the collision checker allows during this step.
         concurrent: an end-effector command that is sent without waiting for it: the servo
             moves while the next steps run (opening the end effectors during the unfold,
@@ -89,6 +90,7 @@ class Step:
     target: str | None = None
     end_effector: Literal["pincher", "cage", "roll"] | None = None
     value: float | None = None
+    detach_fraction: float | None = None
     allow: tuple[Literal["pincher_peduncle", "pincher_fruit", "cage_fruit"], ...] = ()
     concurrent: bool = False
     carrying: bool = False
@@ -111,7 +113,7 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step("left_pregrasp", arm="left_arm", target="pregrasp"),
     Step("left_to_peduncle", arm="left_arm", target="grasp", allow=("pincher_peduncle",)),
     Step("pinch", end_effector="pincher", value=1.0, allow=("pincher_peduncle",)),
-    Step("ready_roll", end_effector="roll", value=None, concurrent=True),
+    Step("ready_roll", end_effector="roll", detach_fraction=-0.5, concurrent=True),
     Step(
         "right_pre_encircle",
         arm="right_arm",
@@ -133,7 +135,7 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step(
         "rotate",
         end_effector="roll",
-        value=None,
+        detach_fraction=0.5,
         allow=_HOLDING_BOTH,
     ),
     Step(
@@ -474,6 +476,7 @@ def _joint_goal(
             f"{np.round(goal.position_M, 3).tolist()} m in M: {solution.reason} "
             f"(closest {solution.position_error_m * 1e3:.1f} mm, "
             f"{math.degrees(solution.orientation_error_rad):.1f}°)",
+            FailureKind.COLLISION if solution.rejected else FailureKind.UNREACHABLE,
         )
     return solution.q
 
@@ -505,13 +508,15 @@ def plan_harvest(
             return plan_harvest_at(fruit, q_start, validity, plan_path, cfg, sequence)
         except SequenceStepError as exc:
             first = first or exc
-            if exc.step in _LEFT_GRASP_STEPS and "rejected by is_valid" in exc.reason:
+            # A grasp in collision (IK solutions exist, all blocked): try a lower grasp.
+            blocked = exc.stage == "ik" and exc.kind is FailureKind.COLLISION
+            if exc.step in _LEFT_GRASP_STEPS and blocked:
                 lower = cfg.grasp_heights()[1:]
                 if not lower:
                     raise first from None
                 cfg = replace(cfg, grasp_above_fruit_m=lower[0])
                 what = f"the grasp {cfg.grasp_above_fruit_m * 1e3:.0f} mm above the fruit"
-            elif exc.step == "left_pregrasp" and "rejected by is_valid" not in exc.reason:
+            elif exc.step == "left_pregrasp" and not blocked:
                 cfg = replace(cfg, pregrasp_backoff_m=cfg.pregrasp_backoff_m - _PREGRASP_STEP_M)
                 if cfg.pregrasp_backoff_m < cfg.pregrasp_backoff_min_m - 1e-9:
                     raise first from None
@@ -562,9 +567,8 @@ def plan_harvest_at(
         t0 = time.perf_counter()
         if step.end_effector is not None:
             value = step.value
-            if value is None:  # the roll steps: from −half to +half the detach angle
-                half = 0.5 * config.detach_roll_rad
-                value = -half if step.name == "ready_roll" else half
+            if step.detach_fraction is not None:  # the twist's roll steps
+                value = step.detach_fraction * config.detach_roll_rad
             # A concurrent command is sent and not waited for (its servo moves meanwhile).
             duration = 0.0 if step.concurrent else config.end_effector_time_s
             planned.append(
@@ -593,7 +597,11 @@ def plan_harvest_at(
         try:
             traj = plan_path(arm, q[arm], goal, is_valid, dict(q))
         except LocoHarvError as exc:
-            raise SequenceStepError(step.name, f"no collision-free path for {arm}: {exc}") from exc
+            kind = getattr(exc, "kind", FailureKind.NO_PATH)
+            kind = kind if isinstance(kind, FailureKind) else FailureKind.NO_PATH
+            raise SequenceStepError(
+                step.name, f"no collision-free path for {arm}: {exc}", kind, "path"
+            ) from exc
         if step.carrying:
             traj = traj.slowed(1.0 / config.carry_speed_fraction)
         traj = traj.shifted(t - float(traj.times[0]))

@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import spot_constants as sc
+from locoharv.robot.transforms import pose, rotation_about_axis
 
 __all__ = [
     "SerialChain",
@@ -41,24 +42,6 @@ def _axis_index(axis: ArrayLike) -> tuple[int, float]:
     if not np.isclose(abs(a[k]), 1.0) or not np.allclose(np.delete(a, k), 0.0):
         raise ValueError(f"joint axis {a} is not a principal axis")
     return k, float(np.sign(a[k]))
-
-
-def rotation_about_axis(k: int, angle: ArrayLike) -> FloatArray:
-    """Rotation matrices about principal axis ``k`` (0=x, 1=y, 2=z) by ``angle`` [rad].
-
-    Returns:
-        Array of shape ``angle.shape + (3, 3)``.
-    """
-    angle = np.asarray(angle, dtype=float)
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros((*angle.shape, 3, 3))
-    i, j = (k + 1) % 3, (k + 2) % 3
-    R[..., k, k] = 1.0
-    R[..., i, i] = c
-    R[..., j, j] = c
-    R[..., i, j] = -s
-    R[..., j, i] = s
-    return R
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,7 +153,7 @@ class SerialChain:
     def fk(self, q: ArrayLike) -> FloatArray:
         """Tool pose X_BT in the chain's base frame: shape ``(..., 4, 4)``."""
         R, p, _, _ = self._frames(q)
-        return _homogeneous(R, p)
+        return pose(R, p)
 
     def position(self, q: ArrayLike) -> FloatArray:
         """Tool position in the base frame [m]: shape ``(..., 3)``."""
@@ -188,20 +171,12 @@ class SerialChain:
     def fk_and_jacobian(self, q: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """Both the tool pose ``(..., 4, 4)`` and the Jacobian ``(..., 6, n)`` in one pass."""
         R, p, origins, z = self._frames(q)
-        return _homogeneous(R, p), _geometric_jacobian(p, origins, z)
+        return pose(R, p), _geometric_jacobian(p, origins, z)
 
     def within_limits(self, q: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_]:
         """Whether ``q`` lies within the joint limits, widened by ``tol`` [rad]."""
         q = np.asarray(q, dtype=float)
         return np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=-1)
-
-
-def _homogeneous(R: FloatArray, p: FloatArray) -> FloatArray:
-    X = np.zeros((*R.shape[:-2], 4, 4))
-    X[..., :3, :3] = R
-    X[..., :3, 3] = p
-    X[..., 3, 3] = 1.0
-    return X
 
 
 def _geometric_jacobian(p: FloatArray, origins: FloatArray, z: FloatArray) -> FloatArray:

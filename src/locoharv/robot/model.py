@@ -25,6 +25,7 @@ from scipy.optimize import brentq
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot import sensor_constants as sens
 from locoharv.robot import spot_constants as sc
+from locoharv.robot.transforms import quat_from_matrix, rot_x
 
 __all__ = [
     "BASE_JOINT",
@@ -280,11 +281,8 @@ def _add_cameras(wr1: mujoco.MjsBody) -> None:
     # then pitch down about the camera's x axis.
     pitch = math.radians(cam.pitch_down_deg)
     base = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # columns: cam axes
-    c, s = math.cos(pitch), math.sin(pitch)
-    tilt = np.array([[1, 0, 0], [0, c, s], [0, -s, c]])  # about the camera x: look downwards
-    R = base @ tilt
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, R.flatten())
+    R = base @ rot_x(-pitch)  # about the camera x: look downwards
+    quat = quat_from_matrix(R)
     hand = np.array(sc.HAND_FRAME_OFFSET_M)
     depth_pos = hand + np.array(cam.depth_position_in_hand_m)
     # Colour imager: along −x of the image (to the left of the depth imager).

@@ -22,9 +22,10 @@ from numpy.typing import NDArray
 
 from locoharv.robot import spot_constants as sc
 from locoharv.robot.model import BASE_JOINT
+from locoharv.robot.transforms import quat_from_rpy
 from locoharv.sim.terrain import Terrain
 
-__all__ = ["BaseConfig", "BaseMotion", "BasePose", "base_qpos_address", "rot_z"]
+__all__ = ["BaseConfig", "BaseMotion", "BasePose", "base_qpos_address"]
 
 
 @dataclass(frozen=True)
@@ -85,29 +86,6 @@ class BasePose:
     vx: float = 0.0
     vy: float = 0.0
     wz: float = 0.0
-
-
-def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
-    quat = np.zeros(4)
-    R = rot_z(yaw) @ _rot_y(pitch) @ _rot_x(roll)
-    mujoco.mju_mat2Quat(quat, R.flatten())
-    return quat
-
-
-def _rot_x(a: float) -> NDArray[np.float64]:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _rot_y(a: float) -> NDArray[np.float64]:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rot_z(a: float) -> NDArray[np.float64]:
-    """Rotation matrix about z by ``a`` [rad]."""
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 # Frequencies of the roll, pitch, heave and lateral sway, in multiples of the sway frequency.
@@ -207,7 +185,7 @@ class BaseMotion:
         (d_roll, d_pitch, heave, lateral), _ = self._sway(t)
         z = ground + sc.STANDING_HEIGHT_M + heave
         pos = np.array([p.x, p.y, z]) + lateral * left
-        return pos, _quat_from_rpy(roll + d_roll, pitch + d_pitch, p.yaw)
+        return pos, quat_from_rpy(roll + d_roll, pitch + d_pitch, p.yaw)
 
     def world_velocity(self, t: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The base's linear velocity in the world [m/s] and angular velocity in the body frame

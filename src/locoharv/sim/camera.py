@@ -31,6 +31,7 @@ import numpy as np
 from locoharv.errors import ConfigError, RenderingError
 from locoharv.robot.sensor_constants import D435I
 from locoharv.robot.sensors import PinholeIntrinsics, RgbdFrame
+from locoharv.robot.transforms import inverse, pose
 
 __all__ = [
     "CameraConfig",
@@ -159,17 +160,7 @@ def _edge_mask(depth: np.ndarray, threshold_m: float, width_px: int) -> np.ndarr
 
 def _optical_pose(data: mujoco.MjData, cam_id: int) -> np.ndarray:
     """World pose of a MuJoCo camera's optical frame, (4, 4) [m]."""
-    X = np.eye(4)
-    X[:3, :3] = data.cam_xmat[cam_id].reshape(3, 3) @ _R_CAM_OPTICAL
-    X[:3, 3] = data.cam_xpos[cam_id]
-    return X
-
-
-def _inverse_pose(X: np.ndarray) -> np.ndarray:
-    Xi = np.eye(4)
-    Xi[:3, :3] = X[:3, :3].T
-    Xi[:3, 3] = -X[:3, :3].T @ X[:3, 3]
-    return Xi
+    return pose(data.cam_xmat[cam_id].reshape(3, 3) @ _R_CAM_OPTICAL, data.cam_xpos[cam_id])
 
 
 class RgbdCamera:
@@ -360,7 +351,7 @@ class RgbdCamera:
             depth_intrinsics=self.depth_intrinsics,
             X_W_color=X_W_color,
             X_W_depth=X_W_depth,
-            X_color_depth=_inverse_pose(X_W_color) @ X_W_depth,
+            X_color_depth=inverse(X_W_color) @ X_W_depth,
             time=float(data.time),
         )
 

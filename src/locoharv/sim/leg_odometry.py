@@ -25,13 +25,9 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.sim.base import rot_z
+from locoharv.robot.transforms import planar_pose, pose, rot_z
 
 __all__ = ["LegOdometry"]
-
-
-def _planar(X: NDArray[np.float64]) -> tuple[float, float, float]:
-    return float(X[0, 3]), float(X[1, 3]), math.atan2(float(X[1, 0]), float(X[0, 0]))
 
 
 class LegOdometry:
@@ -56,7 +52,7 @@ class LegOdometry:
         if drift_fraction < 0 or yaw_drift_deg_per_m < 0:
             raise ValueError("odometry drift must be >= 0")
         X0 = np.asarray(X_W_body0, dtype=float)
-        self._true = _planar(X0)
+        self._true = planar_pose(X0)
         self._odom = self._true
         self._scale = 1.0 + float(rng.normal(0.0, drift_fraction))
         self._sideways = float(rng.normal(0.0, drift_fraction))
@@ -68,7 +64,7 @@ class LegOdometry:
         """Integrate the motion to the true pose ``X_W_body`` (4, 4) and return the odometry's
         pose of the base, (4, 4) [m]."""
         X = np.asarray(X_W_body, dtype=float)
-        x, y, yaw = _planar(X)
+        x, y, yaw = planar_pose(X)
         x0, y0, yaw0 = self._true
         # The true increment in the previous body frame.
         c, s = math.cos(yaw0), math.sin(yaw0)
@@ -87,9 +83,7 @@ class LegOdometry:
         # Height, roll and pitch as measured (legs, IMU); x, y, yaw from the integration.
         R_true = X[:3, :3]
         R = rot_z(self._odom[2] - yaw) @ R_true
-        out = np.eye(4)
-        out[:3, :3] = R
-        out[:3, 3] = (self._odom[0], self._odom[1], X[2, 3])
+        out = pose(R, (self._odom[0], self._odom[1], X[2, 3]))
         self._pose = out
         return out.copy()
 

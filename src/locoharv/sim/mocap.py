@@ -19,6 +19,7 @@ import mujoco
 import numpy as np
 
 from locoharv.errors import ConfigError
+from locoharv.robot.transforms import quat_from_rotvec
 
 __all__ = ["MocapConfig", "MocapSample", "MotionCapture"]
 
@@ -64,17 +65,6 @@ class MocapSample:
     position: np.ndarray
     quat: np.ndarray
     body: str
-
-
-def _quat_exp(rotvec: np.ndarray) -> np.ndarray:
-    """Quaternion (w, x, y, z) of the rotation vector ``rotvec`` [rad]."""
-    q = np.empty(4)
-    angle = float(np.linalg.norm(rotvec))
-    if angle > 0.0:
-        mujoco.mju_axisAngle2Quat(q, rotvec / angle, angle)
-    else:
-        q[:] = (1.0, 0.0, 0.0, 0.0)
-    return q
 
 
 class MotionCapture:
@@ -151,8 +141,9 @@ class MotionCapture:
         position, quat = self.true_pose(data)
         c = self.config
         position = position + rng.normal(0.0, c.position_noise_m, 3)
+        delta = quat_from_rotvec(rng.normal(0.0, c.orientation_noise_rad, 3))
         noisy = np.empty(4)
-        mujoco.mju_mulQuat(noisy, quat, _quat_exp(rng.normal(0.0, c.orientation_noise_rad, 3)))
+        mujoco.mju_mulQuat(noisy, quat, delta)
         noisy /= np.linalg.norm(noisy)
         if noisy[0] < 0:  # one hemisphere, so consecutive samples compare directly
             noisy = -noisy

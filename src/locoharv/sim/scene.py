@@ -68,6 +68,11 @@ class SceneConfig:
         lidar: the body LiDAR.
         mocap: motion capture of the fruit (lab scenes), or none.
         lighting: lights and sky.
+        approach: how the robot comes to stand in front of the fruit: ``walk`` (the operator
+            walks it to a stand-off pose and aims the camera, the orchard) or ``placed`` (it
+            stands there from the start, the lab rig).
+        perception: the perception a run of this scene uses unless told otherwise (the
+            console): ``mocap`` (the lab's motion capture) or ``camera``.
     """
 
     name: str
@@ -84,6 +89,8 @@ class SceneConfig:
     lidar: LidarConfig = field(default_factory=LidarConfig)
     mocap: MocapConfig | None = None
     lighting: LightingConfig = field(default_factory=LightingConfig)
+    approach: Literal["walk", "placed"] = "walk"
+    perception: Literal["mocap", "camera"] = "camera"
 
     def __post_init__(self) -> None:
         if self.frame is None and self.trees is None:

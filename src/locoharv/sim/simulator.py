@@ -18,8 +18,9 @@ One :class:`Simulator` owns the ``MjData`` of a :class:`~locoharv.sim.world.Worl
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -31,6 +32,7 @@ from locoharv.robot import spot_constants as sc
 from locoharv.robot.arms import ARMS, END_EFFECTOR_ACTUATORS, arm_chain, arm_joints
 from locoharv.robot.model import ROBOT_ACTUATORS
 from locoharv.robot.spot_ik import spot_arm_ik
+from locoharv.robot.transforms import matrix_from_quat, pose
 from locoharv.sim.base import BaseMotion
 from locoharv.sim.fruit import DetachEvent, DetachmentMonitor
 from locoharv.sim.wind import WindField
@@ -93,6 +95,8 @@ class Simulator:
         self._held_hand_W: NDArray[np.float64] | None = None
         self._next_hold = 0.0
         self.events: list[DetachEvent] = []
+        # (callback, period [s], next call time [s]), called before the step that reaches it.
+        self._observers: list[list[Any]] = []
         self.reset()
 
     # ----------------------------------------------------------------- state
@@ -113,6 +117,8 @@ class Simulator:
         self._target = d.qpos[self._qadr].copy()
         d.ctrl[self._act_ids] = self._target
         self._next_wind = 0.0
+        for observer in self._observers:
+            observer[2] = 0.0
         self._held_hand_W = None
         self.detachment.reset(d)
         self.events = []
@@ -135,12 +141,12 @@ class Simulator:
     def site_pose(self, site: str) -> NDArray[np.float64]:
         """World pose X_WS of a site as a 4×4 matrix (``hand``, ``left_ee``, ``right_ee``...)."""
         s = self.data.site(site)
-        return _pose(s.xpos, s.xmat)
+        return pose(s.xmat.reshape(3, 3), s.xpos)
 
     def body_pose(self, body: str) -> NDArray[np.float64]:
         """World pose X_WB of a body as a 4×4 matrix."""
         b = self.data.body(body)
-        return _pose(b.xpos, b.xmat)
+        return pose(b.xmat.reshape(3, 3), b.xpos)
 
     # -------------------------------------------------------------- commands
     def set_arm_target(self, arm: str, q: ArrayLike, move_time_s: float | None = None) -> None:
@@ -206,12 +212,7 @@ class Simulator:
 
     def _body_X(self) -> NDArray[np.float64]:
         pos, quat = self.base.body_pose(self.data)
-        X = np.eye(4)
-        R = np.zeros(9)
-        mujoco.mju_quat2Mat(R, quat)
-        X[:3, :3] = R.reshape(3, 3)
-        X[:3, 3] = pos
-        return X
+        return pose(matrix_from_quat(quat), pos)
 
     def hold_hand(self) -> None:
         """Keep the Spot arm's hand where its setpoint puts it now, in the world, against the
@@ -235,10 +236,8 @@ class Simulator:
     def _track_held_hand(self) -> None:
         assert self._held_hand_W is not None
         X_WB = self._body_X()
-        R = X_WB[:3, :3]
-        X_BH = np.eye(4)
-        X_BH[:3, :3] = R.T @ self._held_hand_W[:3, :3]
-        X_BH[:3, 3] = R.T @ (self._held_hand_W[:3, 3] - X_WB[:3, 3])
+        R, X_WH = X_WB[:3, :3], self._held_hand_W
+        X_BH = pose(R.T @ X_WH[:3, :3], R.T @ (X_WH[:3, 3] - X_WB[:3, 3]))
         q_ref = self._target[self._spot_act]
         solutions = spot_arm_ik(X_BH, q_ref=q_ref)
         # Sway needs small corrections; a far solution would be another IK branch.
@@ -252,6 +251,14 @@ class Simulator:
         self._target = self.data.qpos[self._qadr].copy()
 
     # ------------------------------------------------------------------ step
+    def add_observer(self, callback: Callable[[], None], period_s: float) -> None:
+        """Call ``callback()`` every ``period_s`` [s] of simulated time, from now on, before the
+        physics step that reaches its time (recorders, a console's tick). An exception it raises
+        ends the step there (a console's abort)."""
+        if not period_s > 0:
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self._observers.append([callback, float(period_s), float(self.data.time)])
+
     def step(self, duration: float | None = None) -> list[DetachEvent]:
         """Advance the simulation by ``duration`` [s] (default: one physics step).
 
@@ -262,13 +269,18 @@ class Simulator:
         dt = m.opt.timestep
         n = 1 if duration is None else max(1, round(duration / dt))
         events: list[DetachEvent] = []
-        max_delta = self._rate * dt
         for _ in range(n):
+            for observer in self._observers:
+                if d.time + 1e-9 >= observer[2]:
+                    observer[0]()
+                    observer[2] += observer[1]
             self.base.step(dt)
             self.base.apply(d)
             if self._held_hand_W is not None and d.time >= self._next_hold:
                 self._track_held_hand()
                 self._next_hold = d.time + self.config.hold_period_s
+            # The ramp's rate as it is now: the held hand's tracking may have changed it.
+            max_delta = self._rate * dt
             ctrl = d.ctrl[self._act_ids]
             d.ctrl[self._act_ids] = ctrl + np.clip(self._target - ctrl, -max_delta, max_delta)
             if self.config.spot_arm_feedforward:
@@ -294,10 +306,3 @@ class Simulator:
                 events += new
         self.events += events
         return events
-
-
-def _pose(pos: NDArray[np.float64], mat: NDArray[np.float64]) -> NDArray[np.float64]:
-    X = np.eye(4)
-    X[:3, :3] = mat.reshape(3, 3)
-    X[:3, 3] = pos
-    return X

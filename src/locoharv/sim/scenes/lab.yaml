@@ -3,6 +3,9 @@
 # Every number is a physical parameter; docs/parameters.md lists them all with their sources.
 name: lab
 description: Indoor rig - one fruit on a flexible cord, motion capture at 120 Hz, no wind.
+# The robot stands in front of the rig from the start; the fruit's pose comes from motion capture.
+approach: placed
+perception: mocap
 
 terrain:
   kind: flat

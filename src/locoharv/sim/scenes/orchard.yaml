@@ -3,6 +3,9 @@
 # Every number is a physical parameter; docs/parameters.md lists them all with their sources.
 name: orchard
 description: Avocado tree row on uneven ground, leaf occlusion, gusty wind, perception on.
+# The operator walks the robot to a stand-off pose; the fruit's pose comes from the camera.
+approach: walk
+perception: camera
 
 terrain:
   kind: rough

@@ -1,0 +1,170 @@
+"""``locoharv bench``: the twin's, the planner's and the perception's speed."""
+
+from __future__ import annotations
+
+import argparse
+
+from locoharv.cli.common import (
+    Subparsers,
+    check_out_file,
+    check_scene,
+    load_detector,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    rich_console,
+    single_thread_blas,
+    use_offscreen_gl,
+    write_json,
+)
+
+__all__ = ["add_parser", "cmd_bench_perception", "cmd_bench_planning", "cmd_bench_sim"]
+
+
+def add_parser(subparsers: Subparsers) -> None:
+    """Add ``bench sim``, ``bench planning`` and ``bench perception``."""
+    bench = subparsers.add_parser("bench", help="benchmarks")
+    bench_sub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
+    p = bench_sub.add_parser("sim", help="physics real-time factor and camera frame times")
+    p.add_argument("--scene", default="orchard", help="scene name or YAML path")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="world seed")
+    p.add_argument("--seconds", type=positive_float, default=5.0, help="simulated seconds to time")
+    p.add_argument("--frames", type=positive_int, default=30, help="frames per render timing")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON (- = stdout)")
+    p.set_defaults(func=cmd_bench_sim)
+    p = bench_sub.add_parser("planning", help="IK, dual-arm plan, NBV and collision-check speed")
+    p.add_argument(
+        "--targets", type=positive_int, default=1000, help="reachable targets (both arms)"
+    )
+    p.add_argument("--nbv-targets", type=positive_int, default=200, help="fruit positions for NBV")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="sampling seed")
+    p.add_argument("--no-drake", action="store_true", help="skip the Drake comparison")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON (- = stdout)")
+    p.set_defaults(func=cmd_bench_planning)
+    p = bench_sub.add_parser("perception", help="detector and pose pipeline time per frame")
+    p.add_argument("--frames", type=positive_int, default=100, help="frames to time")
+    p.add_argument("--model", help="YOLOv8-seg ONNX model (default: the shipped one)")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON (- = stdout)")
+    p.set_defaults(func=cmd_bench_perception)
+
+
+def cmd_bench_sim(args: argparse.Namespace) -> int:
+    """Time the physics and the wrist camera of a twin world."""
+    use_offscreen_gl()
+    check_scene(args.scene)
+    check_out_file(args.json, "--json")
+    from rich.table import Table
+
+    from locoharv.experiments.bench_sim import benchmark_sim
+
+    console = rich_console()
+    with console.status(f"measuring the {args.scene} twin"):
+        result = benchmark_sim(
+            scene=args.scene, seed=args.seed, sim_seconds=args.seconds, frames=args.frames
+        )
+    if args.json:
+        write_json(args.json, result)
+    table = Table(title=f"bench sim ({args.scene}, seed {args.seed})")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    table.add_column("goal", justify="right")
+    table.add_row("physics real-time factor", f"{result['physics_real_time_factor']:.1f}x", ">= 5x")
+    table.add_row("physics steps/s", f"{result['physics_steps_per_s']:.0f}", "")
+    table.add_row("rgb 640x480 [ms]", f"{result['rgb_ms']:.1f}", "")
+    table.add_row("depth 640x480 [ms]", f"{result['depth_ms']:.1f}", "")
+    table.add_row("rgb + depth [ms]", f"{result['rgb_ms'] + result['depth_ms']:.1f}", "<= 100")
+    console.print(table)
+    return 0
+
+
+def cmd_bench_planning(args: argparse.Namespace) -> int:
+    """Time IK, the dual-arm plan, NBV and the collision check (and Drake's IK, if installed)."""
+    check_out_file(args.json, "--json")
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from locoharv.experiments.bench_planning import benchmark_planning
+
+    console = rich_console()
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("planning benchmark", total=1.0)
+
+        def progress(stage: str, fraction: float) -> None:
+            bar.update(task, completed=fraction, description=stage)
+
+        result = benchmark_planning(
+            targets=args.targets,
+            seed=args.seed,
+            nbv_targets=args.nbv_targets,
+            with_drake=not args.no_drake,
+            progress=progress,
+        )
+    if args.json:
+        write_json(args.json, result)
+    table = Table(title=f"bench planning ({args.targets} targets, seed {args.seed})")
+    for col in ("metric", "median [ms]", "p95 [ms]", "success", "goal"):
+        table.add_column(col, justify="left" if col == "metric" else "right")
+    goals = {
+        "ik": "<= 0.5 ms, >= 99.5 %",
+        "dual_arm_plan": "<= 20 ms, >= 99 %",
+        "nbv": "<= 50 ms",
+        "drake_ik": "",
+    }
+    goals["ik_without_collision_check"] = "same problem as Drake's"
+    for key in ("ik", "ik_without_collision_check", "dual_arm_plan", "nbv", "drake_ik"):
+        if key in result:
+            r = result[key]
+            table.add_row(
+                key,
+                f"{r['median_ms']:.3f}",
+                f"{r.get('p95_ms', float('nan')):.3f}",
+                f"{100 * r['success_rate']:.1f} %",
+                goals[key],
+            )
+    console.print(table)
+    console.print(
+        f"collision check: {result['collision_check_us']:.1f} µs (median); "
+        f"false success on unreachable targets: "
+        f"{result['unreachable_false_success_rate']:.3f}"
+    )
+    if "speedup_vs_drake" in result:
+        console.print(
+            f"speed-up vs Drake's InverseKinematics: {result['speedup_vs_drake']:.0f}x (goal >= 5x)"
+        )
+    return 0
+
+
+def cmd_bench_perception(args: argparse.Namespace) -> int:
+    """Time the detector and the pose pipeline on rendered frames (one thread)."""
+    single_thread_blas()
+    use_offscreen_gl()
+    check_out_file(args.json, "--json")
+    from rich.table import Table
+
+    from locoharv.experiments.eval_perception import benchmark_perception, ultralytics_reference
+
+    detector = load_detector(args.model)
+    reference, note = ultralytics_reference(detector)
+    result = benchmark_perception(detector, frames=args.frames, ultralytics_model=reference)
+    if note:
+        result["ultralytics_note"] = note
+    if args.json:
+        write_json(args.json, result)
+    table = Table(title=f"bench perception (640x480 RGB-D, median of {args.frames}, 1 thread)")
+    for col in ("stage", "ms", "goal"):
+        table.add_column(col, justify="left" if col == "stage" else "right")
+    table.add_row("detector (ONNX + NumPy decode)", f"{result['detector_ms']:.1f}", "")
+    table.add_row("pipeline (after the network)", f"{result['pipeline_ms']:.1f}", "")
+    table.add_row("total", f"{result['total_ms']:.1f}", "<= 40")
+    if "ultralytics_ms" in result:
+        table.add_row(
+            "ultralytics torch predict, same model", f"{result['ultralytics_ms']:.1f}", ""
+        )
+        table.add_row(
+            "detector speed-up vs ultralytics", f"{result['speedup_vs_ultralytics']:.1f}x", ""
+        )
+    console = rich_console()
+    console.print(table)
+    if note:
+        console.print(note, markup=False)  # "[train]" is not a style tag
+    return 0

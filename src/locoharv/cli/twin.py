@@ -1,0 +1,147 @@
+"""``locoharv twin``: the MuJoCo digital twin (its joints, a wrist-camera render, the viewer)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from locoharv.cli.common import (
+    Subparsers,
+    check_fruit_index,
+    check_out_dir,
+    check_out_file,
+    check_scene,
+    non_negative_int,
+    rich_console,
+    use_offscreen_gl,
+    write_json,
+)
+from locoharv.errors import LocoHarvError
+
+__all__ = ["add_parser", "cmd_twin_info", "cmd_twin_render", "cmd_twin_view"]
+
+
+def add_parser(subparsers: Subparsers) -> None:
+    """Add ``twin info``, ``twin render`` and ``twin view``."""
+    twin = subparsers.add_parser("twin", help="the MuJoCo digital twin of LocoHarv-3")
+    twin_sub = twin.add_subparsers(dest="twin_command", metavar="SUBCOMMAND", required=True)
+    p = twin_sub.add_parser("info", help="DoF, joint limits, torques and masses")
+    p.add_argument("--json", metavar="FILE", help="also write the summary as JSON (- = stdout)")
+    p.set_defaults(func=cmd_twin_info)
+    p = twin_sub.add_parser("render", help="render the wrist RGB-D camera framing a fruit")
+    p.add_argument("--scene", default="orchard", help="scene name or YAML path (lab, orchard)")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="world seed")
+    p.add_argument(
+        "--fruit",
+        type=non_negative_int,
+        default=None,
+        help="index of the fruit to frame (default: the least hidden nearby fruit)",
+    )
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=cmd_twin_render)
+    p = twin_sub.add_parser("view", help="open MuJoCo's interactive viewer (needs a display)")
+    p.add_argument("--scene", default="orchard", help="scene name or YAML path")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="world seed")
+    p.set_defaults(func=cmd_twin_view)
+
+
+def cmd_twin_info(args: argparse.Namespace) -> int:
+    """Print the twin's joints, limits and masses (and write them as JSON with ``--json``)."""
+    check_out_file(args.json, "--json")
+    from rich.table import Table
+
+    from locoharv.robot.info import describe_twin
+
+    info = describe_twin()
+    if args.json:
+        write_json(args.json, info)
+        if args.json == "-":
+            return 0
+    console = rich_console()
+    table = Table(title="LocoHarv-3 joints", show_lines=False)
+    for col in (
+        "arm",
+        "joint",
+        "lower [rad]",
+        "upper [rad]",
+        "torque [N·m]",
+        "speed [rad/s]",
+        "link mass [kg]",
+    ):
+        table.add_column(col, justify="right" if "[" in col else "left")
+    for arm, desc in info["arms"].items():
+        for row in desc["joints"]:
+            table.add_row(
+                arm,
+                row["name"],
+                f"{row['lower_rad']:+.3f}",
+                f"{row['upper_rad']:+.3f}",
+                f"{row['torque_limit_nm']:.1f}",
+                f"{row['velocity_limit_rad_s']:.2f}",
+                f"{row['link_mass_kg']:.3f}",
+            )
+    console.print(table)
+    summary = Table(title="Arms", show_header=True)
+    for col in ("arm", "DoF", "end-effector DoF", "end-effector"):
+        summary.add_column(col)
+    for arm, desc in info["arms"].items():
+        summary.add_row(
+            arm, str(desc["dof"]), str(desc.get("gripper_dof", 0)), desc["end_effector"]
+        )
+    console.print(summary)
+    console.print(
+        f"dual-arm mass: [bold]{info['dual_arm_mass_kg']:.3f} kg[/] "
+        f"(paper: {info['dual_arm_mass_target_kg']} kg; Spot hand payload "
+        f"{info['spot_hand_payload_kg']} kg)"
+    )
+    return 0
+
+
+def cmd_twin_render(args: argparse.Namespace) -> int:
+    """Render the wrist RGB-D frame of one fruit and an overview into ``--out``."""
+    use_offscreen_gl()
+    scene = check_scene(args.scene)
+    out = check_out_dir(args.out)
+    import numpy as np
+
+    from locoharv.sim.simulator import Simulator
+    from locoharv.sim.snapshot import take_snapshot, write_snapshot
+    from locoharv.sim.world import build_world
+
+    console = rich_console()
+    with console.status(f"building the {args.scene} world (seed {args.seed})"):
+        world = build_world(scene, args.seed)
+        check_fruit_index(
+            args.fruit, len(world.fruits), f"the {scene.name} world (seed {args.seed})"
+        )
+        sim = Simulator(world)
+    with console.status("posing the robot and rendering"):
+        snap = take_snapshot(sim, np.random.default_rng(args.seed), fruit=args.fruit)
+        paths = write_snapshot(snap, out)
+    seen = np.unique(snap.frame.segmentation)
+    console.print(
+        f"[bold]{world.scene.name}[/] seed {args.seed}: {len(world.fruits)} fruit, "
+        f"{len(seen[seen > 0])} in view of the wrist camera"
+    )
+    for p in paths:
+        console.print(f"  wrote {p}")
+    return 0
+
+
+def cmd_twin_view(args: argparse.Namespace) -> int:
+    """Open MuJoCo's interactive viewer on the world (needs a display)."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise LocoHarvError(
+            "no display: `locoharv twin view` opens MuJoCo's interactive viewer "
+            "and needs one; use `locoharv twin render` for images instead"
+        )
+    scene = check_scene(args.scene)
+    import mujoco.viewer
+
+    from locoharv.sim.simulator import Simulator
+    from locoharv.sim.world import build_world
+
+    world = build_world(scene, args.seed)
+    sim = Simulator(world)
+    mujoco.viewer.launch(sim.model, sim.data)
+    return 0

@@ -1,0 +1,268 @@
+"""The twin's side of a station: its world model, motion capture and the operator's helpers.
+
+What here reads the simulator is the twin playing a part the real world plays: the lab's
+motion-capture system (:class:`MocapLocator`), the planning world copied from the twin's state
+(:class:`TwinWorld`, until the sensed world replaces it), the association of an estimate with the
+model's fruit bodies (:class:`FruitAssociator`), and where a scripted operator walks.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from typing import Any
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from locoharv.mapping.odometry import LidarOdometry
+from locoharv.mission.locator import FruitEstimate
+from locoharv.mission.world import measured_scene
+from locoharv.perception.detector import Detections
+from locoharv.planning.scene import FruitBodies, PlanningScene
+from locoharv.robot.arms import arm_chain
+from locoharv.robot.interface import Robot
+from locoharv.sim.backend import SimRobot
+from locoharv.sim.fruit import FruitHandle, fruit_center_and_axis
+from locoharv.sim.leg_odometry import LegOdometry
+from locoharv.sim.mocap import MotionCapture
+from locoharv.sim.simulator import Simulator
+from locoharv.sim.world import World
+
+__all__ = [
+    "MIN_INSTANCE_PX",
+    "FruitAssociator",
+    "MocapLocator",
+    "OracleDetector",
+    "TwinWorld",
+    "choose_target",
+    "fruit_bodies",
+    "lidar_localization",
+    "survey_pose",
+]
+
+logger = logging.getLogger(__name__)
+
+# The survey view: the camera about 0.5 m from the fruit (the D435i needs more than 0.28 m,
+# REFERENCE.md; the fruit then fills a good part of the image) [m], and the wrist pitch kept
+# clear of the forearm (it hits the wrist roll link beyond about 100°) [rad].
+SURVEY_DISTANCE_M = 0.5
+SURVEY_MAX_WRIST_RAD = math.radians(70.0)
+# Smallest instance the oracle reports, and evaluation counts, as a fruit [px].
+MIN_INSTANCE_PX = 30
+
+
+class MocapLocator:
+    """The lab's motion capture on every fruit (twin only): the tracked body is the fruit,
+    whose frame origin is its abscission point (the top), z along its axis; the centre is the
+    measured pose minus half the fruit's length along that axis.
+
+    Args:
+        sim: the simulator (its data is what the cameras of the mocap system see).
+        rng: the measurement noise's generator.
+    """
+
+    def __init__(self, sim: Simulator, rng: np.random.Generator) -> None:
+        config = sim.world.scene.mocap
+        self._sim = sim
+        self._rng = rng
+        self._trackers = [
+            (handle, MotionCapture(sim.model, handle.body, config) if config else None)
+            for handle in sim.world.fruits
+        ]
+        if config is None:
+            logger.warning(
+                "scene %r has no motion capture; mocap uses default noise", sim.world.scene.name
+            )
+            self._trackers = [(h, MotionCapture(sim.model, h.body)) for h in sim.world.fruits]
+
+    def locate(self, robot: Robot) -> list[FruitEstimate]:
+        """Every tracked fruit's latest pose, in the world."""
+        out = []
+        for handle, mocap in self._trackers:
+            assert mocap is not None
+            sample = mocap.poll(self._sim.data, self._rng) or mocap.latest()
+            if sample is None:
+                continue
+            R = np.zeros(9)
+            mujoco.mju_quat2Mat(R, sample.quat)
+            axis = R.reshape(3, 3)[:, 2].copy()
+            centre = sample.position - axis * 0.5 * handle.length_m
+            out.append(FruitEstimate(centre, axis, handle.length_m, 1.0, "mocap", sample.time))
+        return out
+
+
+def choose_target(world: World, sim: Simulator) -> int:
+    """The fruit a trial goes for: in the lab the one on the rig; in the orchard the fruit
+    facing the robot's start whose tree is nearest, lowest first among near ties (the one an
+    operator would walk to)."""
+    if len(world.fruits) == 1:
+        return 0
+    x0, y0, _ = world.robot_start
+    best, best_key = 0, (math.inf, math.inf)
+    for handle in world.fruits:
+        centre, _ = fruit_center_and_axis(sim.data, handle)
+        d = math.hypot(centre[0] - x0, centre[1] - y0)
+        key = (round(d, 1), float(centre[2]))
+        if key < best_key:
+            best, best_key = handle.index, key
+    return best
+
+
+def survey_pose(
+    fruit_B: NDArray[np.float64], is_valid: Callable[[NDArray[np.float64]], bool] | None = None
+) -> NDArray[np.float64]:
+    """Spot arm joints that point the wrist camera at ``fruit_B`` (in B, [m]), as an operator
+    aims the camera before the framework starts: over a grid of shoulder and elbow pitches,
+    the hand pitched at the fruit, the first valid pose (``is_valid``, e.g. the collision
+    checker) whose hand is ``SURVEY_DISTANCE_M`` from the fruit and whose wrist stays within
+    ``SURVEY_MAX_WRIST_RAD``; the most distant feasible one otherwise."""
+    chain = arm_chain("spot_arm")
+    best: tuple[float, NDArray[np.float64]] | None = None
+    for sh1 in np.radians(np.arange(-130.0, -50.0, 10.0)):
+        for el0 in np.radians(np.arange(60.0, 160.0, 10.0)):
+            q = np.array([0.0, sh1, el0, 0.0, -(sh1 + el0), 0.0])
+            hand = chain.fk(q)[:3, 3]
+            delta = np.asarray(fruit_B, dtype=float) - hand
+            q[4] -= math.atan2(float(delta[2]), float(np.hypot(delta[0], delta[1])))
+            if abs(q[4]) > SURVEY_MAX_WRIST_RAD:
+                continue
+            distance = float(np.linalg.norm(delta))
+            score = abs(distance - SURVEY_DISTANCE_M)
+            if (best is None or score < best[0]) and (is_valid is None or is_valid(q)):
+                best = (score, q)
+    if best is None:
+        raise ValueError(f"no survey pose sees a fruit at {np.round(fruit_B, 2).tolist()} m in B")
+    return best[1]
+
+
+class FruitAssociator:
+    """``associate(center_W)``: the model fruit within 15 cm of an estimate, for the grasp ACM.
+
+    It remembers the fruit each estimate was matched to when the mission used it
+    (:meth:`matched`): the truth of a trial must judge the fruit the arms went for, and after
+    the harvest that fruit is in the cage while a neighbour may hang where it hung.
+    """
+
+    def __init__(self, world: World, sim: Simulator) -> None:
+        self._world = world
+        self._sim = sim
+        self._matched: dict[tuple[float, ...], int] = {}
+
+    def nearest(self, center_W: ArrayLike, within_m: float = 0.15) -> FruitHandle | None:
+        """The fruit whose centre is nearest ``center_W`` now, within ``within_m`` (else
+        None)."""
+        best, best_d = None, within_m
+        for handle in self._world.fruits:
+            c, _ = fruit_center_and_axis(self._sim.data, handle)
+            d = float(np.linalg.norm(c - np.asarray(center_W, dtype=float)))
+            if d < best_d:
+                best, best_d = handle, d
+        return best
+
+    def __call__(self, center_W: NDArray[np.float64]) -> FruitBodies | None:
+        best = self.nearest(center_W)
+        if best is None:
+            return None
+        self._matched.setdefault(_key(center_W), best.index)
+        return fruit_bodies(self._world, best)
+
+    def matched(self, center_W: ArrayLike) -> int | None:
+        """Index of the fruit ``center_W`` was first matched to, or None if never asked."""
+        return self._matched.get(_key(center_W))
+
+
+def _key(center_W: ArrayLike) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(center_W, dtype=float).ravel())
+
+
+def fruit_bodies(world: World, target: FruitHandle) -> FruitBodies:
+    """The target's bodies for the planner, every other fruit and stem as a neighbour."""
+    others = [h for h in world.fruits if h is not target]
+    neighbours = tuple(b for h in others for b in (h.body, *h.peduncle_bodies))
+    return FruitBodies(target.body, target.peduncle_bodies, neighbours)
+
+
+class TwinWorld:
+    """The planning world copied from the twin's state: the robot as measured, every body of
+    the world where the twin has it, the target's bodies by association.
+
+    Args:
+        sim: the twin.
+        robot: the robot (its measured joints and body pose).
+        associate: the estimate's bodies in the model (:class:`FruitAssociator`).
+    """
+
+    def __init__(
+        self,
+        sim: Simulator,
+        robot: Robot,
+        associate: Callable[[NDArray[np.float64]], FruitBodies | None],
+    ) -> None:
+        self._sim = sim
+        self._robot = robot
+        self._associate = associate
+
+    def planning_scene(self, target: FruitEstimate | None) -> PlanningScene:
+        """The scene now, with ``target``'s bodies allowed for the grasp."""
+        scene = measured_scene(self._robot)
+        bodies = None if target is None else self._associate(target.center_W)
+        return PlanningScene(
+            arms=scene.arms,
+            X_WB=scene.X_WB,
+            world_qpos=self._sim.data.qpos,
+            fruit=bodies if bodies is not None else FruitBodies(),
+        )
+
+
+def lidar_localization(
+    robot: SimRobot, X_map_body0: NDArray[np.float64], rng: np.random.Generator
+) -> Any:
+    """Base pose from KISS-ICP over the robot's LiDAR, the map frame at the start pose, with
+    the twin's drifting leg odometry as the motion prior."""
+    odometry = LidarOdometry(X_map_body0=X_map_body0)
+    base = robot.sim.world.scene.robot
+    legs = LegOdometry(
+        robot.sim.body_pose("body"),
+        base.odometry_drift_fraction,
+        base.odometry_yaw_drift_deg_per_m,
+        rng,
+    )
+    last = {"time": -math.inf}
+
+    def localization() -> NDArray[np.float64]:
+        now = robot.time()
+        if now > last["time"]:
+            scan = robot.lidar_scan()
+            odometry.update(scan.points, scan.time, legs.update(robot.sim.body_pose("body")))
+            last["time"] = now
+        return odometry.X_map_body
+
+    return localization
+
+
+class OracleDetector:
+    """A 'detector' that returns the twin's true instance masks (score 1): evaluates the pose
+    pipeline on its own, with perfect segmentation. For evaluation only."""
+
+    def __init__(self) -> None:
+        self.segmentation: NDArray[np.int32] | None = None
+
+    def __call__(self, rgb: NDArray[np.uint8]) -> Detections:
+        seg = self.segmentation
+        h, w = rgb.shape[:2]
+        if seg is None:
+            return Detections.empty(h, w)
+        ids = [
+            int(i)
+            for i in np.unique(seg)
+            if i > 0 and np.count_nonzero(seg == i) >= MIN_INSTANCE_PX
+        ]
+        masks = np.stack([seg == i for i in ids]) if ids else np.zeros((0, h, w), bool)
+        boxes = np.zeros((len(ids), 4), np.float32)
+        for n, m in enumerate(masks):
+            ys, xs = np.nonzero(m)
+            boxes[n] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+        return Detections(boxes, np.ones(len(ids), np.float32), np.zeros(len(ids), np.int64), masks)
