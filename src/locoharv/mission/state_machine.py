@@ -88,6 +88,7 @@ from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain, arm_joints
 from locoharv.robot.interface import Robot
 from locoharv.robot.trajectory import JointTrajectory, time_parameterize
+from locoharv.robot.transforms import inverse
 
 __all__ = [
     "TRANSITIONS",
@@ -404,13 +405,6 @@ class _AttemptFailedError(Exception):
         self.reason = reason
 
 
-def _inverse(X: NDArray[np.float64]) -> NDArray[np.float64]:
-    Xi = np.eye(4)
-    Xi[:3, :3] = X[:3, :3].T
-    Xi[:3, 3] = -X[:3, :3].T @ X[:3, 3]
-    return Xi
-
-
 _DIRECTIONS = (
     (0, "in front of", "short of"),
     (1, "left of", "right of"),
@@ -501,7 +495,7 @@ class Mission:
         return self._X_WB() @ arm_chain("spot_arm").fk(q)
 
     def _to_M(self, estimate: FruitEstimate) -> FruitTarget:
-        X_MW = _inverse(self._X_WM())
+        X_MW = inverse(self._X_WM())
         center = X_MW[:3, :3] @ estimate.center_W + X_MW[:3, 3]
         axis = X_MW[:3, :3] @ estimate.axis_W
         return FruitTarget(center, axis / np.linalg.norm(axis), estimate.length_m)
@@ -672,7 +666,7 @@ class Mission:
         assert self._target is not None
         c = self.config
         fruit_M = self._to_M(self._target)
-        X_BM = _inverse(self._X_WB()) @ self._X_WM()
+        X_BM = inverse(self._X_WB()) @ self._X_WM()
         offset = X_BM[:3, :3] @ (fruit_M.center_M - _IDEAL_M)
         distance = float(np.linalg.norm(offset))
         message = workspace_message(offset)
@@ -781,7 +775,7 @@ class Mission:
             if self.config.relocate == "pinch":
                 q_left = self.robot.joint_positions("left_arm")
                 pincher_M = arm_chain("left_arm").position(q_left)
-                up_M = _inverse(self._X_WM())[:3, :3] @ np.array([0.0, 0.0, 1.0])
+                up_M = inverse(self._X_WM())[:3, :3] @ np.array([0.0, 0.0, 1.0])
                 target = fruit_below_pinch(pincher_M, up_M, match.length_m, self._sequence_config())
             else:
                 target = self._to_M(match)

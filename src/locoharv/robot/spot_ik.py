@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from locoharv.robot import spot_constants as sc
+from locoharv.robot.transforms import rot_x, rot_y, rot_z
 
 __all__ = ["spot_arm_ik"]
 
@@ -51,21 +52,6 @@ _COS_SLACK = 1e-12
 _WRIST_SINGULAR = 1e-9
 
 
-def _rx(a: float) -> FloatArray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def _ry(a: float) -> FloatArray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _rz(a: float) -> FloatArray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _in_limits(angle: float, i: int) -> Iterator[float]:
     """Every angle + 2πk within joint i's limits (clamped by at most the rounding slack)."""
     lo, hi = _LOWER[i], _UPPER[i]
@@ -78,9 +64,9 @@ def _in_limits(angle: float, i: int) -> Iterator[float]:
 def _decompose(R: FloatArray, el1: float) -> tuple[float, float, float]:
     """(el1, wr0, wr1) with Rx(el1) Ry(wr0) Rx(wr1) ≈ R for a given el1 (exact for the true one)."""
     # Rx(el1)ᵀ R = Ry(wr0) Rx(wr1): its first column is (cos wr0, 0, −sin wr0).
-    M = _rx(el1).T @ R
+    M = rot_x(el1).T @ R
     wr0 = math.atan2(-M[2, 0], M[0, 0])
-    N = _ry(wr0).T @ M  # = Rx(wr1)
+    N = rot_y(wr0).T @ M  # = Rx(wr1)
     return el1, wr0, math.atan2(N[2, 1], N[1, 1])
 
 
@@ -176,7 +162,7 @@ def spot_arm_ik(
             for sh0 in _in_limits(sh0_raw, 0):
                 for sh1 in _in_limits(sh1_raw, 1):
                     for el0 in _in_limits(el0_raw, 2):
-                        R_03 = _rz(sh0) @ _ry(sh1 + el0)
+                        R_03 = rot_z(sh0) @ rot_y(sh1 + el0)
                         for el1_raw, wr0_raw, wr1_raw in _wrist_solutions(
                             R_03.T @ R_BT, float(ref[3])
                         ):
