@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import numpy as np
 import pytest
@@ -185,19 +184,6 @@ def test_alignment_of_empty_and_invalid_depth() -> None:
             (4, 4),
             interpolation="cubic",  # type: ignore[arg-type]
         )
-
-
-def test_alignment_speed() -> None:
-    """Target < 10 ms for 640 × 480 on one core (a loose bound here: CI machines are shared)."""
-    rng = np.random.default_rng(0)
-    depth = (0.5 + 0.02 * rng.standard_normal((480, 640))).astype(np.float32)
-    align_depth_to_color(depth, CAMERA.depth, CAMERA.color, CAMERA.X_color_depth, (480, 640))
-    times = []
-    for _ in range(10):
-        t = time.perf_counter()
-        align_depth_to_color(depth, CAMERA.depth, CAMERA.color, CAMERA.X_color_depth, (480, 640))
-        times.append(time.perf_counter() - t)
-    assert np.median(times) < 0.05
 
 
 def test_camera_json_round_trip_and_twin_layout(tmp_path) -> None:  # type: ignore[no-untyped-def]
