@@ -12,11 +12,14 @@ the fruit is held in the cage.
 Run:
     python scripts/dry_run_harvest.py --seeds 0-9                 # lab, one line per seed
     python scripts/dry_run_harvest.py --seeds 3 -v --contacts     # per step, and the contacts
+    python scripts/dry_run_harvest.py --seeds 0-49 --unbreakable  # the twist's peak torsion
     python scripts/dry_run_harvest.py --scene orchard --seeds 1 --fruit 2 --render /tmp/dry
 
 ``--contacts`` prints the robot-fruit contact forces at the moment the abscission's pull peaked
 (the cause of a pull detachment); ``--render DIR`` writes a close-up of the cage after every
-harvest step to ``DIR/seed<S>_<k>_<step>.png``.
+harvest step to ``DIR/seed<S>_<k>_<step>.png``; ``--unbreakable`` makes the abscission's torsion
+threshold infinite, so that ``peak`` is the most the twist can put on the abscission (its margin
+over the 0.4 N·m threshold; docs/planning.md, "The twist's margin").
 """
 
 from __future__ import annotations
@@ -187,10 +190,12 @@ def run_dry(
     verbose: bool = False,
     contacts: bool = False,
     render_dir: Path | None = None,
+    unbreakable: bool = False,
 ) -> DryRunResult:
     """Run the whole sequence on one fruit of one world; see the module docstring."""
     config = config or SequenceConfig()
-    world = build_world(load_scene(scene), seed)
+    overrides = {"fruit": {"detach_torsion_nm": float("inf")}} if unbreakable else None
+    world = build_world(load_scene(scene, overrides), seed)
     sim = Simulator(world)
     sim.step(0.5)
     frame_fruit(sim, fruit_index)
@@ -304,12 +309,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("-v", "--verbose", action="store_true", help="print every step")
     parser.add_argument("--contacts", action="store_true", help="contacts at the peak pull")
     parser.add_argument("--render", type=Path, default=None, help="write close-ups here")
+    parser.add_argument(
+        "--unbreakable", action="store_true", help="no torsion detachment: the twist's peak"
+    )
     args = parser.parse_args(argv)
     if args.render is not None:
         args.render.mkdir(parents=True, exist_ok=True)
     failures = 0
     for seed in _seeds(args.seeds):
-        r = run_dry(seed, args.scene, args.fruit, None, args.verbose, args.contacts, args.render)
+        r = run_dry(
+            seed,
+            args.scene,
+            args.fruit,
+            None,
+            args.verbose,
+            args.contacts,
+            args.render,
+            args.unbreakable,
+        )
         failures += not r.success
         print(
             f"seed {seed}: {'OK  ' if r.success else 'FAIL'} {r.state.name:15s} "

@@ -208,10 +208,22 @@ class SequenceConfig:
             while tips closing above it hold it better. (Claw-tipped fingers that reach over
             the fruit were tried: their tips met the fruit's bottom on the way up too often.)
         retract_m: how far the cage moves down and back with the fruit [m].
-        detach_roll_rad: cage roll that twists the fruit off [rad]: most of the roll servo's
-            240°, since the 3-4 cm of pedicel between pincher and fruit twists at about
-            0.2 N·m/rad and the abscission lets go at 0.4 N·m (docs/fruit.md).
+        detach_roll_rad: cage roll that twists the fruit off [rad]. The stem twists until it
+            slips in the pincher's pads, at the pads' torsional hold (0.45-0.52 N·m in the
+            twin); at ``twist_time_s``'s speed the torsion passes the abscission's 0.4 N·m
+            within 110° of roll (docs/planning.md, "The twist's margin"). 180° of the roll
+            servo's 240° leave 70° to load the stem again after a slip in the cage (160° left
+            one lab seed of 50 under 0.4) and end the cage at its folded roll.
         end_effector_time_s: time allowed for an end-effector command [s].
+        twist_time_s: time of the twist (the ``rotate`` step) [s]; the roll's setpoint ramps
+            over the first 1.0 s of it (80 % in 10 Hz steps, ``command_end_effector``), at
+            3.1 rad/s. The LX-16A's torque falls linearly with speed,
+            τ = τ_stall (1 − ω/ω_max) (``ServoSpec.back_emf_damping``): at 3.1 rad/s it still
+            gives 0.84 N·m, 2.1× the abscission's 0.4 N·m. The twist used to take
+            ``end_effector_time_s``: 200° ramped over 0.6 s is 5.8 rad/s, 94 % of the servo's
+            no-load 6.2 rad/s, where it has 0.1 N·m to give; the cage's fingers then lost the
+            fruit as they turned, and the peak came from transients (0.37-0.54 N·m over lab
+            seeds 0-49, two of them under 0.4).
         rate_hz: command stream rate [Hz] (the paper streams at 10 Hz).
         reach_tolerance_m: an arm target reached this closely counts as reached [m]. The IK
             solver's own tolerance is 0.1 mm; the grasp does not need it: the open jaws take the
@@ -237,14 +249,17 @@ class SequenceConfig:
     pre_encircle_below_min_m: float = 0.025
     cage_grip_above_centre_fraction: float = 0.05
     retract_m: float = 0.08
-    detach_roll_rad: float = math.radians(200.0)
+    detach_roll_rad: float = math.radians(180.0)
     end_effector_time_s: float = 0.8
+    twist_time_s: float = 1.2
     rate_hz: float = 10.0
     reach_tolerance_m: float = 0.003
     reach_tolerance_rad: float = math.radians(2.0)
     carry_speed_fraction: float = 0.5
 
     def __post_init__(self) -> None:
+        if not self.twist_time_s > 0:
+            raise ValueError(f"twist_time_s must be > 0, got {self.twist_time_s}")
         if not 0 < self.carry_speed_fraction <= 1:
             raise ValueError(
                 f"carry_speed_fraction must be in (0, 1], got {self.carry_speed_fraction}"
@@ -569,8 +584,14 @@ def plan_harvest_at(
             value = step.value
             if step.detach_fraction is not None:  # the twist's roll steps
                 value = step.detach_fraction * config.detach_roll_rad
-            # A concurrent command is sent and not waited for (its servo moves meanwhile).
-            duration = 0.0 if step.concurrent else config.end_effector_time_s
+            # A concurrent command is sent and not waited for (its servo moves meanwhile); the
+            # twist takes its own, slower time.
+            if step.concurrent:
+                duration = 0.0
+            elif step.end_effector == "roll":
+                duration = config.twist_time_s
+            else:
+                duration = config.end_effector_time_s
             planned.append(
                 PlannedStep(step, t, duration, end_effector_value=value, method="end_effector")
             )
