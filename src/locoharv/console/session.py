@@ -58,7 +58,7 @@ from locoharv.mission.state_machine import (
     MissionState,
 )
 from locoharv.mission.teleop import KEY_MOTION, KeyboardTeleop, TeleopConfig
-from locoharv.perception.detector import DEFAULT_MODEL, Detector, OnnxSegmenter
+from locoharv.perception.detector import Detector
 from locoharv.perception.overlay import draw_overlay
 from locoharv.perception.pipeline import FruitPerception
 from locoharv.planning.planner import PlannerConfig, TriManualPlanner, ViewPlan
@@ -78,7 +78,7 @@ from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import build_world
-from locoharv.station.station import StationConfig, TwinBackend, build_station
+from locoharv.station.station import StationConfig, TwinBackend, build_station, load_detector
 from locoharv.station.twin import OracleDetector, choose_target, survey_pose
 
 __all__ = [
@@ -743,12 +743,7 @@ class ConsoleSession:
 
     def _detector_or_oracle(self) -> Detector:
         if self._detector is None:
-            try:
-                self._detector = OnnxSegmenter(DEFAULT_MODEL)
-            except Exception as exc:  # no shipped model: the twin's masks, loudly
-                logger.warning("detector %s unavailable (%s); using oracle masks", DEFAULT_MODEL,
-                               exc)  # fmt: skip
-                self._detector = OracleDetector()
+            self._detector = load_detector()
         return self._detector
 
     def _render_camera(self) -> None:

@@ -36,7 +36,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.errors import FailureKind, LocoHarvError, SequenceStepError
+from locoharv.errors import FailureKind, LocoHarvError, PathPlanningError, SequenceStepError
 from locoharv.planning.dual_arm_ik import build_ik, solve_ik
 from locoharv.robot import dual_arm_constants as dac
 from locoharv.robot.arms import arm_chain
@@ -618,8 +618,7 @@ def plan_harvest_at(
         try:
             traj = plan_path(arm, q[arm], goal, is_valid, dict(q))
         except LocoHarvError as exc:
-            kind = getattr(exc, "kind", FailureKind.NO_PATH)
-            kind = kind if isinstance(kind, FailureKind) else FailureKind.NO_PATH
+            kind = exc.kind if isinstance(exc, PathPlanningError) else FailureKind.NO_PATH
             raise SequenceStepError(
                 step.name, f"no collision-free path for {arm}: {exc}", kind, "path"
             ) from exc

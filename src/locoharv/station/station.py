@@ -43,6 +43,7 @@ __all__ = [
     "StationConfig",
     "TwinBackend",
     "build_station",
+    "load_detector",
 ]
 
 logger = logging.getLogger(__name__)
@@ -187,15 +188,19 @@ def _detector_locator(detector: Detector) -> CameraLocator:
     return CameraLocator(oracle, prepare=prepare)
 
 
-def _camera_locator(model: str | None, log: list[dict[str, Any]]) -> CameraLocator:
+def load_detector(model: str | None = None, log: list[dict[str, Any]] | None = None) -> Detector:
+    """The ONNX detector ``model`` (None: the shipped one); when it cannot be loaded, the
+    twin's true masks (:class:`~locoharv.station.twin.OracleDetector`), with a warning logged
+    and appended to ``log``."""
     path = model or DEFAULT_MODEL
     try:
-        return _detector_locator(OnnxSegmenter(path))
+        return OnnxSegmenter(path)
     except Exception as exc:  # no shipped model, or not loadable: fall back, loudly
         message = f"detector model {path} unavailable ({exc}); using the twin's oracle masks"
         logger.warning(message)
-        log.append({"time": 0.0, "state": "setup", "event": "warning", "message": message})
-    return _detector_locator(OracleDetector())
+        if log is not None:
+            log.append({"time": 0.0, "state": "setup", "event": "warning", "message": message})
+    return OracleDetector()
 
 
 def build_station(
@@ -225,10 +230,8 @@ def build_station(
     locator: FruitLocator
     if config.perception == "mocap":
         locator = backend.mocap_locator()
-    elif config.perception == "camera" and detector is not None:
-        locator = _detector_locator(detector)
     elif config.perception == "camera":
-        locator = _camera_locator(config.detector_model, log)
+        locator = _detector_locator(detector or load_detector(config.detector_model, log))
     else:
         assert config.target_B is not None
         locator = BodyFrameTargetLocator(config.target_B)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import mujoco
@@ -207,11 +208,9 @@ class TwinWorld:
 
     def planning_scene(self, target: FruitEstimate | None) -> PlanningScene:
         """The scene now, with ``target``'s bodies allowed for the grasp."""
-        scene = measured_scene(self._robot)
         bodies = None if target is None else self._associate(target.center_W)
-        return PlanningScene(
-            arms=scene.arms,
-            X_WB=scene.X_WB,
+        return replace(
+            measured_scene(self._robot),
             world_qpos=self._sim.data.qpos,
             fruit=bodies if bodies is not None else FruitBodies(),
         )
