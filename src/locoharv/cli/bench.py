@@ -1,4 +1,4 @@
-"""``locoharv bench``: the twin's, the planner's and the perception's speed."""
+"""``locoharv bench``: the twin's, the planner's, the perception's and the map's speed."""
 
 from __future__ import annotations
 
@@ -6,11 +6,17 @@ import argparse
 
 from locoharv.cli import common
 
-__all__ = ["add_parser", "cmd_bench_perception", "cmd_bench_planning", "cmd_bench_sim"]
+__all__ = [
+    "add_parser",
+    "cmd_bench_mapping",
+    "cmd_bench_perception",
+    "cmd_bench_planning",
+    "cmd_bench_sim",
+]
 
 
 def add_parser(subparsers: common.Subparsers) -> None:
-    """Add ``bench sim``, ``bench planning`` and ``bench perception``."""
+    """Add ``bench sim``, ``bench planning``, ``bench perception`` and ``bench mapping``."""
     bench = common.add_group(subparsers, "bench", help="benchmarks")
     p = bench.add_parser("sim", help="physics real-time factor and camera frame times")
     common.add_scene_option(p)
@@ -39,6 +45,27 @@ def add_parser(subparsers: common.Subparsers) -> None:
     common.add_model_option(p)
     common.add_json_option(p)
     p.set_defaults(func=cmd_bench_perception)
+    p = bench.add_parser("mapping", help="OctoMap against the voxel map on the same twin scans")
+    common.add_scene_option(p)
+    common.add_seed_option(p, "world seed")
+    p.add_argument(
+        "--package",
+        choices=("pyoctomap", "octomap"),
+        default=None,
+        help="OctoMap binding (octomap: octomap-python); default: the first installed",
+    )
+    p.add_argument("--repeats", type=common.positive_int, default=3, help="timed insert sequences")
+    p.add_argument(
+        "--queries", type=common.positive_int, default=10_000, help="random query points"
+    )
+    p.add_argument(
+        "--configurations",
+        type=common.positive_int,
+        default=50,
+        help="arm configurations whose collision probes are queried",
+    )
+    common.add_json_option(p)
+    p.set_defaults(func=cmd_bench_mapping)
 
 
 def cmd_bench_sim(args: argparse.Namespace) -> int:
@@ -153,4 +180,45 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     console.print(table)
     if note:
         console.print(note, markup=False)  # "[train]" is not a style tag
+    return 0
+
+
+def cmd_bench_mapping(args: argparse.Namespace) -> int:
+    """Compare OctoMap (PyPI) with the voxel map on the same twin scans (one thread)."""
+    common.single_thread_blas()
+    common.use_offscreen_gl()
+    common.check_scene(args.scene)
+    common.check_out_file(args.json, "--json")
+    from rich.markup import escape
+
+    from locoharv.experiments.bench_octomap import benchmark_mapping, import_octomap, table_rows
+
+    import_octomap(args.package)  # a missing binding names the extra before any work
+    console = common.rich_console()
+    with console.status(f"mapping the {args.scene} twin's scans with both maps"):
+        result = benchmark_mapping(
+            scene=args.scene,
+            seed=args.seed,
+            package=args.package,
+            repeats=args.repeats,
+            queries=args.queries,
+            configurations=args.configurations,
+        )
+    common.write_json(args.json, result)
+    o = result["octomap"]
+    table = common.results_table(
+        f"bench mapping ({args.scene}, seed {args.seed}, {result['resolution_m'] * 100:.0f} cm, "
+        f"median of {args.repeats})",
+        ("metric", "voxel map", f"OctoMap ({o['distribution']} {o['version']})"),
+    )
+    for row in table_rows(result):
+        table.add_row(*(escape(cell) for cell in row))  # "[ms]" is not a style tag
+    console.print(table)
+    ag = result["agreement"]
+    console.print(
+        f"agreement over the {ag['observed_by_either']} voxels either map observed: "
+        f"{100 * ag['agreement_observed']:.2f} % ({100 * ag['agreement_both_observed']:.2f} % "
+        f"where both did); occupied IoU {ag['occupied_iou']:.3f}",
+        markup=False,
+    )
     return 0
