@@ -1,4 +1,5 @@
-"""``locoharv twin``: the MuJoCo digital twin (its joints, a wrist-camera render, the viewer)."""
+"""``locoharv twin``: the MuJoCo digital twin (its joints, a wrist-camera render, the viewer,
+its export as URDF and MJCF)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,14 @@ import os
 from locoharv.cli import common
 from locoharv.errors import LocoHarvError
 
-__all__ = ["add_parser", "cmd_twin_info", "cmd_twin_render", "cmd_twin_view"]
+__all__ = ["add_parser", "cmd_twin_export", "cmd_twin_info", "cmd_twin_render", "cmd_twin_view"]
+
+# The formats ``twin export`` writes (``robot.export``, which the parser does not import).
+EXPORT_FORMATS = ("urdf", "mjcf")
 
 
 def add_parser(subparsers: common.Subparsers) -> None:
-    """Add ``twin info``, ``twin render`` and ``twin view``."""
+    """Add ``twin info``, ``twin render``, ``twin view`` and ``twin export``."""
     twin = common.add_group(subparsers, "twin", help="the MuJoCo digital twin of LocoHarv-3")
     p = twin.add_parser("info", help="DoF, joint limits, torques and masses")
     common.add_json_option(p, help="also write the summary as JSON (- = stdout)")
@@ -32,6 +36,10 @@ def add_parser(subparsers: common.Subparsers) -> None:
     common.add_scene_option(p)
     common.add_seed_option(p, "world seed")
     p.set_defaults(func=cmd_twin_view)
+    p = twin.add_parser("export", help="write LocoHarv-3 as URDF or standalone MJCF")
+    p.add_argument("--format", required=True, choices=EXPORT_FORMATS, help="file format")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=cmd_twin_export)
 
 
 def cmd_twin_info(args: argparse.Namespace) -> int:
@@ -132,4 +140,14 @@ def cmd_twin_view(args: argparse.Namespace) -> int:
     world = build_world(scene, args.seed)
     sim = Simulator(world)
     mujoco.viewer.launch(sim.model, sim.data)
+    return 0
+
+
+def cmd_twin_export(args: argparse.Namespace) -> int:
+    """Write the twin's robot as ``locoharv3.urdf`` or ``locoharv3.xml`` into ``--out``."""
+    out = common.check_out_dir(args.out)
+    from locoharv.robot.export import export_mjcf, export_urdf
+
+    path = export_urdf(out) if args.format == "urdf" else export_mjcf(out)
+    common.rich_console().print(f"wrote {path}")
     return 0

@@ -6,6 +6,7 @@ The seams: the :class:`Robot` backend protocol and its :class:`ExecutionReport`
 """
 
 from locoharv.robot.arms import ARMS, arm_chain, arm_joints
+from locoharv.robot.export import export_mjcf, export_urdf
 from locoharv.robot.info import describe_twin
 from locoharv.robot.interface import ExecutionReport, Robot
 from locoharv.robot.kinematics import SerialChain, left_arm_chain, right_arm_chain, spot_arm_chain
@@ -30,6 +31,8 @@ __all__ = [
     "arm_chain",
     "arm_joints",
     "describe_twin",
+    "export_mjcf",
+    "export_urdf",
     "left_arm_chain",
     "right_arm_chain",
     "robot_spec",
