@@ -19,7 +19,7 @@ from locoharv.drivers.spot_commands import (
     velocity_command,
 )
 from locoharv.drivers.spot_emulator import SpotEmulator
-from locoharv.robot.spot_constants import ARM_JOINT_NAMES
+from locoharv.robot.spot_constants import ARM_JOINT_ACCEL_LIMITS_RAD_S2, ARM_JOINT_NAMES, ARM_JOINTS
 from locoharv.robot.trajectory import JointTrajectory
 
 _FIELDS = ("sh0", "sh1", "el0", "el1", "wr0", "wr1")
@@ -33,13 +33,17 @@ def _ramp(q0: np.ndarray, q1: np.ndarray, duration: float, n: int) -> JointTraje
 
 
 def test_arm_joint_move_command_is_a_valid_protobuf_with_the_planned_knots() -> None:
-    traj = _ramp(np.zeros(6), np.array([0.1, -1.0, 1.5, 0.2, -0.3, 0.4]), 1.2, 13)
+    n = MAX_ARM_TRAJECTORY_POINTS
+    traj = _ramp(np.zeros(6), np.array([0.1, -1.0, 1.5, 0.2, -0.3, 0.4]), 1.2, n)
     traj = JointTrajectory(traj.joint_names, traj.times + 5.0, traj.positions, traj.velocities)
     command = arm_joint_move_command(traj, reference_time_s=1_700_000_000.25)
     parsed = robot_command_pb2.RobotCommand.FromString(command.SerializeToString())
     assert parsed.IsInitialized()
     trajectory = parsed.synchronized_command.arm_command.arm_joint_move_command.trajectory
-    assert len(trajectory.points) == 13
+    assert len(trajectory.points) == n
+    # The robot's joint limits travel with every trajectory (Spot arm: 10 rad/s, 5 rad/s²).
+    assert trajectory.maximum_velocity.value == min(j.velocity for j in ARM_JOINTS) == 10.0
+    assert trajectory.maximum_acceleration.value == min(ARM_JOINT_ACCEL_LIMITS_RAD_S2) == 5.0
     for k, point in enumerate(trajectory.points):
         q = [getattr(point.position, f).value for f in _FIELDS]
         v = [getattr(point.velocity, f).value for f in _FIELDS]
@@ -101,8 +105,8 @@ def _config(emulator: SpotEmulator, **kw: object) -> SpotConfig:
 def test_a_whole_session_lost_connection_and_recovery(spot: SpotEmulator) -> None:
     driver = SpotDriver(_config(spot)).connect()
     s = spot.services
-    # Authenticated, time-synced, lease taken, E-Stop endpoint registered, powered and standing.
-    assert s.tokens and s.lease is not None and s.estop_endpoint is not None
+    # Authenticated, time-synced, lease acquired, E-Stop endpoint registered, powered, standing.
+    assert s.tokens and s.lease is not None and len(s.estop_endpoints) == 1
     assert driver.motors_on()
     np.testing.assert_allclose(driver.arm_joint_positions(), spot.arm_q())
 
@@ -111,8 +115,12 @@ def test_a_whole_session_lost_connection_and_recovery(spot: SpotEmulator) -> Non
     assert report.completed and report.commands == 11
     np.testing.assert_allclose(spot.arm_q(), goal, atol=1e-9)
     np.testing.assert_allclose(driver.arm_joint_positions(), goal, atol=1e-9)
-    sent = s.robot.commands[-1].synchronized_command.arm_command.arm_joint_move_command
-    assert len(sent.trajectory.points) == 11
+    arm = [c for c in s.robot.commands if c.synchronized_command.HasField("arm_command")]
+    sizes = [
+        len(c.synchronized_command.arm_command.arm_joint_move_command.trajectory.points)
+        for c in arm
+    ]
+    assert sizes == [MAX_ARM_TRAJECTORY_POINTS, 2]  # 11 knots: 10, then the shared knot and 1
 
     driver.command_velocity(0.5, 0.0, 0.0)
     time.sleep(0.3)
@@ -146,7 +154,7 @@ def test_a_whole_session_lost_connection_and_recovery(spot: SpotEmulator) -> Non
     report = driver.follow_arm(_ramp(driver.arm_joint_positions(), np.zeros(6) + 0.1, 0.5, 6))
     assert report.completed
     driver.close()
-    assert s.lease is None and s.estop_endpoint is None  # returned and deregistered
+    assert s.lease is None and not s.estop_endpoints  # returned and deregistered
 
 
 def test_follow_reports_a_connection_lost_mid_motion(spot: SpotEmulator) -> None:
@@ -164,7 +172,7 @@ def test_wrong_password_and_read_only_sessions(spot: SpotEmulator) -> None:
     with pytest.raises(SpotCommandError):
         SpotDriver(_config(spot, password="nope")).connect()
     driver = SpotDriver(_config(spot), read_only=True).connect()
-    assert spot.services.lease is None and spot.services.estop_endpoint is None
+    assert spot.services.lease is None and not spot.services.estop_endpoints
     assert not driver.motors_on()
     with pytest.raises(SpotCommandError, match="read-only"):
         driver.command_velocity(0.1, 0.0, 0.0)

@@ -10,8 +10,10 @@ It is configured by one robot YAML (:class:`RobotConfig`, ``examples/robot-emula
 docs/hardware.md) and is always used inside the safety layer (``mission.safety.SafeRobot``):
 limits, watchdog, E-Stop and the command log live there, once, for every backend.
 
-Its clock is the computer's monotonic clock; ``stop()`` may come from any thread (the safety
-layer's watchdog, an E-Stop) and ends a running ``follow`` or ``wait``.
+Its clock is the computer's monotonic clock; ``stop()`` and ``estop()`` may come from any
+thread (the safety layer's watchdog, its E-Stop) and end a running ``follow`` or ``wait``;
+``estop()`` cuts Spot's motors through its E-Stop endpoint. ``close()`` sits Spot down and
+powers it off safely (also after Ctrl-C, when the caller closes in ``finally``).
 """
 
 from __future__ import annotations
@@ -301,6 +303,23 @@ class HardwareRobot:
                 return
             if any(v != 0.0 for v in self._base) and end - time.monotonic() > 0:
                 self.spot.command_velocity(*self._base)
+
+    def estop(self) -> None:
+        """E-Stop: Spot's motors off through its E-Stop endpoint (``spot.estop_level``: sit
+        then cut, or cut), every servo stopped; ends a running follow or wait. Holds until
+        :meth:`release_estop`."""
+        self._stop.set()
+        self._base = (0.0, 0.0, 0.0)
+        if not self.spot.estop():
+            self.spot.stop()  # read-only or unreachable: at least the normal stop
+        try:
+            self.servos.stop()
+        except Exception:  # the E-Stop must reach Spot even when the bus is gone
+            log.exception("servo bus stop failed")
+
+    def release_estop(self) -> None:
+        """Release Spot's E-Stop; its motors stay off until powered on again."""
+        self.spot.release_estop()
 
     def stop(self) -> None:
         """Stop everything now (base, Spot arm, every servo); ends a running follow or wait."""

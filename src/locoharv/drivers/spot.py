@@ -4,27 +4,40 @@
 
 1. **connect**: an SDK robot object for ``hostname:port`` trusting ``ca_cert`` (Boston Dynamics'
    root by default; the emulator's own CA for ``locoharv emulate``), authentication, time sync
-   (commands carry robot-clock timestamps), then, unless read-only, the body lease (taken, kept
-   alive by a thread), an E-Stop endpoint (registered as the only one, checked in by a thread:
-   when the check-ins stop, the robot cuts its motors by itself), motor power and a stand;
+   (commands carry robot-clock timestamps), then, unless read-only:
+
+   - the body lease, *acquired* (``LeaseClient.acquire``: refused while another client such as
+     the tablet holds it; ``take_lease`` takes it by force) and kept alive by a thread;
+   - an E-Stop endpoint that *joins* the robot's active E-Stop configuration as one more
+     endpoint (``EstopClient.get_config``, then ``register`` against its ``unique_id`` in its
+     ``PDB_rooted`` role), so the tablet's E-Stop keeps working; ``replace_estop_config``
+     replaces the configuration instead, and is refused while the motors are on (replacing it
+     forgets every endpoint and cuts the motors). A thread checks in; when the check-ins stop
+     for ``estop_timeout_s`` the robot settles and cuts its motors by itself;
+   - motor power and a stand;
 2. **commands**: the arm's 10 Hz stream as ``ArmJointMoveCommand`` trajectories
    (:func:`arm_joint_move_command`: every setpoint with its velocity and its time since a
-   common reference time), split into chunks of at most ``MAX_ARM_TRAJECTORY_POINTS``; base
-   velocity as a synchro ``SE2VelocityCommand`` with a short end time (Spot stops by itself
-   when it is not renewed); a full-body stop;
+   common reference time, the arm's velocity and acceleration limits), split into chunks of at
+   most ``MAX_ARM_TRAJECTORY_POINTS`` (10, the SDK's limit); base velocity as a synchro
+   ``SE2VelocityCommand`` with a short end time (Spot stops by itself when it is not renewed);
+   a full-body stop; :meth:`SpotDriver.estop`, an E-Stop through the endpoint
+   (``SETTLE_THEN_CUT`` or ``CUT``: motor power off, latched until :meth:`release_estop`);
 3. **feedback**: robot state (arm joints, the body in odom), command feedback, and the hand
-   camera's colour and depth (``ImageClient``).
+   camera's colour and depth (``ImageClient``);
+4. **close** (also on Ctrl-C inside a ``with`` block or a follow): stop, sit and power off
+   safely (``Robot.power_off(cut_immediately=False)``: a ``SafePowerOffCommand``), then return
+   the lease and deregister the endpoint (with the RPC timeout).
 
 Every RPC has a timeout; a lost connection raises :class:`SpotConnectionError` and marks the
 session disconnected. :meth:`SpotDriver.stop` never raises: when the robot cannot be reached,
 the E-Stop endpoint's timeout stops it. :meth:`SpotDriver.reconnect` opens a fresh session
-(new channels, authentication, lease and E-Stop registration).
+(new channels, authentication, lease and E-Stop registration). docs/hardware.md, "Spot
+safety", gives the SDK references.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -41,11 +54,19 @@ from locoharv.drivers.spot_commands import (
     stop_command,
     velocity_command,
 )
+from locoharv.drivers.spot_config import (
+    ESTOP_LEVELS,
+    SpotCommandError,
+    SpotConfig,
+    SpotConnectionError,
+)
+from locoharv.drivers.spot_safety import EstopSession, open_lease, safe_power_off
 from locoharv.errors import ConfigError, LocoHarvError, MissingExtraError
 from locoharv.robot.interface import ExecutionReport
 from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = [
+    "ESTOP_LEVELS",
     "MAX_ARM_TRAJECTORY_POINTS",
     "HandImages",
     "SpotCommandError",
@@ -71,16 +92,12 @@ VELOCITY_COMMAND_S = 0.6
 FEEDBACK_PERIOD_S = 0.05
 # A follow waits this long after its last setpoint for the arm to report completion [s].
 SETTLE_TIMEOUT_S = 2.0
+# How long a power on may take [s].
+POWER_ON_TIMEOUT_S = 20.0
+# How long a stand may take [s].
+STAND_TIMEOUT_S = 10.0
 # Spot's joint names in the robot state, in ARM_JOINT_NAMES order.
 SPOT_ARM_STATE_NAMES = ("arm0.sh0", "arm0.sh1", "arm0.el0", "arm0.el1", "arm0.wr0", "arm0.wr1")
-
-
-class SpotConnectionError(LocoHarvError):
-    """The robot did not answer (network, robot rebooted, service stopped)."""
-
-
-class SpotCommandError(LocoHarvError):
-    """The robot refused a command (lease, power, E-Stop, invalid command)."""
 
 
 def _bosdyn() -> Any:
@@ -89,65 +106,6 @@ def _bosdyn() -> Any:
     except ImportError as exc:
         raise MissingExtraError("bosdyn-client", "spot") from exc
     return bosdyn.client
-
-
-@dataclass(frozen=True)
-class SpotConfig:
-    """How to reach Spot.
-
-    Attributes:
-        hostname: robot address (``192.168.80.3`` on Spot's own WiFi, ``10.0.0.3`` on the
-            payload port; ``127.0.0.1`` for ``locoharv emulate``).
-        port: the robot's gRPC port (443 on a robot).
-        username: robot account.
-        password_env: environment variable holding the password (never in the file).
-        password: the password itself, for the emulator's fixed account only.
-        ca_cert: root certificate to trust; None: Boston Dynamics' (shipped with bosdyn-client).
-        rpc_timeout_s: timeout of every RPC [s].
-        estop_timeout_s: the E-Stop endpoint's timeout: without a check-in for this long the
-            robot cuts its motors [s].
-        power_on: power the motors on at connect.
-        stand: stand up at connect (the arm only moves on a standing robot).
-        hand_color_source, hand_depth_source: image sources of the hand camera.
-        client_name: name of this client in the robot's logs and lease owner.
-    """
-
-    hostname: str = "192.168.80.3"
-    port: int = 443
-    username: str = "user"
-    password_env: str = "BOSDYN_CLIENT_PASSWORD"
-    password: str | None = None
-    ca_cert: str | None = None
-    rpc_timeout_s: float = 2.0
-    estop_timeout_s: float = 5.0
-    power_on: bool = True
-    stand: bool = True
-    hand_color_source: str = "hand_color_image"
-    hand_depth_source: str = "hand_depth_in_hand_color_frame"
-    client_name: str = "locoharv"
-
-    def __post_init__(self) -> None:
-        if not 0 < self.port < 65536:
-            raise ValueError(f"port {self.port} outside 1-65535")
-        for name in ("rpc_timeout_s", "estop_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 [s], got {getattr(self, name)}")
-
-    def resolve_password(self) -> str:
-        """The password: ``password`` if set, else the ``password_env`` variable.
-
-        Raises:
-            ConfigError: neither is set.
-        """
-        if self.password is not None:
-            return self.password
-        value = os.environ.get(self.password_env)
-        if value is None:
-            raise ConfigError(
-                f"spot: no password; set the environment variable {self.password_env} "
-                "(or spot.password for the emulator)"
-            )
-        return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,8 +156,7 @@ class SpotDriver:
         self._state: Any = None
         self._image: Any = None
         self._lease_keepalive: Any = None
-        self._estop_keepalive: Any = None
-        self._estop_endpoint: Any = None
+        self._estop: EstopSession | None = None
         self._lock = threading.RLock()
         self.last_command_id: int | None = None
 
@@ -209,17 +166,16 @@ class SpotDriver:
 
         Raises:
             SpotConnectionError: the robot does not answer.
-            SpotCommandError: login, lease, E-Stop or power was refused.
+            SpotCommandError: login, lease, E-Stop or power was refused (``kind`` says which).
         """
         client = _bosdyn()
-        from bosdyn.client.estop import EstopClient, EstopEndpoint, EstopKeepAlive
         from bosdyn.client.image import ImageClient
-        from bosdyn.client.lease import LeaseClient, LeaseKeepAlive
         from bosdyn.client.robot_command import RobotCommandClient, blocking_stand
         from bosdyn.client.robot_state import RobotStateClient
 
         c = self.config
         password = c.resolve_password()
+        powered = False  # this connect powered the motors on: a failure sits and powers off
         try:
             sdk = client.create_standard_sdk(c.client_name)
             if c.ca_cert is not None:
@@ -237,34 +193,28 @@ class SpotDriver:
             self._command = robot.ensure_client(RobotCommandClient.default_service_name)
             self._image = robot.ensure_client(ImageClient.default_service_name)
             if not self.read_only:
-                lease_client = robot.ensure_client(LeaseClient.default_service_name)
-                lease_client.take(timeout=c.rpc_timeout_s)
-                self._lease_keepalive = LeaseKeepAlive(
-                    lease_client, must_acquire=False, return_at_exit=True
-                )
-                estop_client = robot.ensure_client(EstopClient.default_service_name)
-                self._estop_endpoint = EstopEndpoint(
-                    estop_client, f"{c.client_name}-estop", c.estop_timeout_s
-                )
-                self._estop_endpoint.force_simple_setup()
-                self._estop_keepalive = EstopKeepAlive(self._estop_endpoint)
+                self._lease_keepalive = open_lease(robot, c)
+                self._estop = EstopSession.open(robot, c)
                 if c.power_on:
-                    robot.power_on(timeout_sec=20)
+                    powered = True
+                    robot.power_on(timeout_sec=POWER_ON_TIMEOUT_S, timeout=c.rpc_timeout_s)
                 if c.stand:
-                    blocking_stand(self._command, timeout_sec=10)
-        except client.exceptions.RpcError as exc:
+                    blocking_stand(self._command, timeout_sec=STAND_TIMEOUT_S)
+        except BaseException as exc:
+            # Ctrl-C or a failure after powering on: sit and power off before letting go.
+            if powered:
+                self._safe_power_off()
             self._teardown()
-            raise SpotConnectionError(
-                f"Spot at {c.hostname}:{c.port} did not answer: {exc}"
-            ) from exc
-        except (client.exceptions.Error, client.exceptions.ResponseError) as exc:
-            self._teardown()
-            raise SpotCommandError(f"Spot at {c.hostname}:{c.port}: {exc}") from exc
-        except Exception as exc:
-            self._teardown()
-            if isinstance(exc, LocoHarvError):
+            if isinstance(exc, (KeyboardInterrupt, LocoHarvError)) or not isinstance(
+                exc, Exception
+            ):
                 raise
-            raise SpotConnectionError(f"Spot at {c.hostname}:{c.port}: {exc}") from exc
+            where = f"Spot at {c.hostname}:{c.port}"
+            if isinstance(exc, client.exceptions.RpcError):
+                raise SpotConnectionError(f"{where} did not answer: {exc}") from exc
+            if isinstance(exc, (client.exceptions.Error, client.exceptions.ResponseError)):
+                raise SpotCommandError(f"{where}: {exc}") from exc
+            raise SpotConnectionError(f"{where}: {exc}") from exc
         self.connected = True
         log.info(
             "Spot session open at %s:%d (%s)",
@@ -272,19 +222,22 @@ class SpotDriver:
         )  # fmt: skip
         return self
 
+    def _safe_power_off(self) -> bool:
+        """Sit and power off (:func:`~locoharv.drivers.spot_safety.safe_power_off`)."""
+        if self.read_only or self._robot is None:
+            return False
+        return safe_power_off(self._robot, self.config)
+
     def _teardown(self) -> None:
-        """Stop the keep-alive threads and drop the channels, without raising."""
-        for keepalive in (self._estop_keepalive, self._lease_keepalive):
-            if keepalive is not None:
-                try:
-                    keepalive.shutdown()
-                except Exception:  # teardown of a dead session must not fail
-                    log.debug("keep-alive shutdown failed", exc_info=True)
-        if self._estop_endpoint is not None and self.connected:
+        """Stop the E-Stop check-ins and deregister, return the lease and drop the channels,
+        without raising."""
+        if self._estop is not None:
+            self._estop.close()
+        if self._lease_keepalive is not None:
             try:
-                self._estop_endpoint.deregister(timeout=self.config.rpc_timeout_s)
-            except Exception:
-                log.debug("E-Stop deregister failed", exc_info=True)
+                self._lease_keepalive.shutdown()
+            except Exception:  # teardown of a dead session must not fail
+                log.debug("lease keep-alive shutdown failed", exc_info=True)
         if self._robot is not None:
             try:
                 self._robot.time_sync.stop()
@@ -294,14 +247,16 @@ class SpotDriver:
                 self._robot.shutdown()
             except Exception:
                 log.debug("robot shutdown failed", exc_info=True)
-        self._estop_keepalive = self._lease_keepalive = self._estop_endpoint = None
+        self._estop = self._lease_keepalive = None
         self._robot = self._command = self._state = self._image = None
         self.connected = False
 
     def close(self) -> None:
-        """Stop, return the lease, deregister the E-Stop endpoint, close the channels."""
+        """Stop, sit and power off safely, return the lease, deregister the E-Stop endpoint,
+        close the channels. Never raises."""
         if self.connected and not self.read_only:
             self.stop()
+            self._safe_power_off()
         self._teardown()
 
     def reconnect(self) -> SpotDriver:
@@ -401,7 +356,7 @@ class SpotDriver:
     # ------------------------------------------------------------------ commands
     def _send(self, what: str, command: Any, end_time_secs: float | None = None) -> int:
         if self.read_only:
-            raise SpotCommandError(f"{what}: the session is read-only (dry run)")
+            raise SpotCommandError(f"{what}: the session is read-only (dry run)", "read_only")
         command_id = int(
             self._rpc(what, self._command.robot_command, command, end_time_secs=end_time_secs)
         )
@@ -427,6 +382,51 @@ class SpotDriver:
                 exc, self.config.estop_timeout_s,
             )  # fmt: skip
             return False
+
+    def estop(self) -> bool:
+        """E-Stop: assert ``estop_level`` through this session's endpoint; never raises.
+
+        ``settle_then_cut`` makes the robot sit and then cut motor power, ``cut`` cuts it at
+        once (:meth:`EstopSession.estop`). The check-in thread keeps asserting the level, so it
+        holds until :meth:`release_estop`; motion commands are refused while the motors are
+        off.
+
+        Returns:
+            False when it could not be sent (read-only, no session, the robot unreachable:
+            the endpoint's timeout then settles and cuts the robot).
+        """
+        estop = self._estop
+        if self.read_only or estop is None:
+            return False
+        try:
+            estop.estop()
+            log.warning("Spot E-Stop (%s) asserted", self.config.estop_level)
+            return True
+        except Exception as exc:  # an E-Stop must never be what fails
+            log.error(
+                "Spot E-Stop not delivered (%s); its endpoint times out within %.1f s",
+                exc, self.config.estop_timeout_s,
+            )  # fmt: skip
+            return False
+
+    def release_estop(self) -> None:
+        """Check in at NONE again: the motors may be powered on (they stay off until then)."""
+        estop = self._estop
+        if estop is not None:
+            self._rpc("E-Stop release", lambda timeout: estop.release())
+
+    def power_on_and_stand(self) -> None:
+        """Power the motors on and stand (after an E-Stop was released)."""
+        from bosdyn.client.robot_command import blocking_stand
+
+        self._rpc(
+            "power on",
+            lambda timeout: self._robot.power_on(timeout_sec=POWER_ON_TIMEOUT_S, timeout=timeout),
+        )
+        self._rpc(
+            "stand",
+            lambda timeout: blocking_stand(self._command, timeout_sec=STAND_TIMEOUT_S),
+        )
 
     def follow_arm(
         self, trajectory: JointTrajectory, stop: threading.Event | None = None
@@ -484,6 +484,9 @@ class SpotDriver:
             return report(False, str(exc))
         except SpotCommandError as exc:
             return report(False, str(exc))
+        except KeyboardInterrupt:
+            self.stop()  # Ctrl-C: the arm must not finish the trajectory on its own
+            raise
 
     def _tracking_error(self, trajectory: JointTrajectory, start: float, t0: float) -> float:
         q = self.arm_joint_positions()

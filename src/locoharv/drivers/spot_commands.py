@@ -11,10 +11,12 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from locoharv.robot.spot_constants import ARM_JOINT_NAMES
+from locoharv.robot.spot_constants import ARM_JOINT_ACCEL_LIMITS_RAD_S2, ARM_JOINT_NAMES, ARM_JOINTS
 from locoharv.robot.trajectory import JointTrajectory
 
 __all__ = [
+    "ARM_MAX_ACCELERATION_RAD_S2",
+    "ARM_MAX_VELOCITY_RAD_S",
     "MAX_ARM_TRAJECTORY_POINTS",
     "arm_joint_move_command",
     "split_trajectory",
@@ -22,9 +24,18 @@ __all__ = [
     "velocity_command",
 ]
 
-# An ArmJointTrajectory carries at most this many points (Spot SDK, arm_command.proto); longer
-# streams go out in chunks.
-MAX_ARM_TRAJECTORY_POINTS = 250
+# An ArmJointTrajectory carries at most this many points: "we are only allowed to send a maximum
+# of 10 points in an ArmJointTrajectory, as some checking / optimization is done under the hood"
+# (Spot SDK, python/examples/arm_joint_move/arm_joint_long_trajectory.py; arm_command.proto: the
+# robot's planner "works on a moving window of up to 10 points"). Longer streams go out in
+# chunks, each starting at the previous one's last point, as that example does.
+MAX_ARM_TRAJECTORY_POINTS = 10
+# The limits every ArmJointTrajectory carries (arm_command.proto: "maximum_velocity in rad/s that
+# any joint is allowed to achieve", "maximum_acceleration in rad/s^2"; unset, the robot uses its
+# defaults): the slowest joint's velocity limit [rad/s] and the smallest acceleration limit
+# [rad/s²] of the arm in robot/spot_constants.py, the ones the planner and the safety layer use.
+ARM_MAX_VELOCITY_RAD_S = min(j.velocity for j in ARM_JOINTS)
+ARM_MAX_ACCELERATION_RAD_S2 = min(ARM_JOINT_ACCEL_LIMITS_RAD_S2)
 _ARM_FIELDS = ("sh0", "sh1", "el0", "el1", "wr0", "wr1")
 
 
@@ -48,17 +59,24 @@ def _duration(t: float) -> Any:
 
 
 def arm_joint_move_command(
-    trajectory: JointTrajectory, reference_time_s: float | None = None
+    trajectory: JointTrajectory,
+    reference_time_s: float | None = None,
+    max_velocity_rad_s: float = ARM_MAX_VELOCITY_RAD_S,
+    max_acceleration_rad_s2: float = ARM_MAX_ACCELERATION_RAD_S2,
 ) -> Any:
     """The ``RobotCommand`` carrying ``trajectory`` as one ``ArmJointMoveCommand``.
 
     Every knot becomes a point with its positions and velocities (sh0 … wr1 in
-    ``ARM_JOINT_NAMES`` order) and ``time_since_reference = t_k − t_0``.
+    ``ARM_JOINT_NAMES`` order) and ``time_since_reference = t_k − t_0``; the trajectory
+    carries ``maximum_velocity`` and ``maximum_acceleration``, which no joint exceeds on the
+    robot.
 
     Args:
         trajectory: the Spot arm's setpoints (knots), at most ``MAX_ARM_TRAJECTORY_POINTS``.
         reference_time_s: when the first knot is due, local clock [s] (bosdyn-client converts
             it to robot time when sending); None: on arrival.
+        max_velocity_rad_s: joint speed limit [rad/s].
+        max_acceleration_rad_s2: joint acceleration limit [rad/s²].
 
     Raises:
         ValueError: wrong joints, or too many points.
@@ -81,6 +99,8 @@ def arm_joint_move_command(
         point.time_since_reference.CopyFrom(_duration(float(t) - t0))
     if reference_time_s is not None:
         traj.reference_time.CopyFrom(_timestamp(reference_time_s))
+    traj.maximum_velocity.value = float(max_velocity_rad_s)
+    traj.maximum_acceleration.value = float(max_acceleration_rad_s2)
     return command
 
 

@@ -17,9 +17,11 @@ command passes through it before it reaches the backend:
   ``watchdog_s`` after the latest command. When that window passes by more than ``watchdog_s``
   (300 ms) a background thread calls ``robot.stop()``. The clock is the robot's own (sim time in
   the twin, wall time on hardware), or any callable, so tests drive it by hand.
-- **E-Stop.** ``estop()`` works from every state and from any thread: it stops the robot (even
-  in dry run: stopping is never the unsafe choice) and latches; every motion command then
-  raises ``EStopError`` until ``release()``. Reads stay available.
+- **E-Stop.** ``estop()`` works from every state and from any thread: it E-Stops the robot
+  (even in dry run: stopping is never the unsafe choice) and latches; every motion command then
+  raises ``EStopError`` until ``release()``. Reads stay available. A backend with its own
+  E-Stop (:class:`SupportsEStop`: the hardware's cuts Spot's motors through its E-Stop
+  endpoint) gets ``estop()``, and ``release_estop()`` on release; any other gets ``stop()``.
 - **Dry run.** ``dry_run=True`` sends no command at all: each command is written to ``log`` as
   one JSON line, exactly as it would have left (the clipped, time-scaled stream), and the layer
   answers reads with the commanded state and advances its clock by the commands' durations.
@@ -35,7 +37,7 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +48,14 @@ from locoharv.robot import spot_constants as sc
 from locoharv.robot.interface import ExecutionReport, Robot
 from locoharv.robot.trajectory import JointTrajectory
 
-__all__ = ["ArmLimits", "EStopError", "SafeRobot", "SafetyLimits", "enforce_limits"]
+__all__ = [
+    "ArmLimits",
+    "EStopError",
+    "SafeRobot",
+    "SafetyLimits",
+    "SupportsEStop",
+    "enforce_limits",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -59,6 +68,20 @@ SETTLE_ALLOWANCE_S = 1.0
 _POLL_S = 0.02
 # Position slack before a setpoint counts as clipped (float noise at a limit) [rad].
 _CLIP_TOL_RAD = 1e-9
+
+
+@runtime_checkable
+class SupportsEStop(Protocol):
+    """A backend with an E-Stop of its own, beyond ``Robot.stop`` (the hardware: Spot's
+    E-Stop endpoint cuts its motors)."""
+
+    def estop(self) -> None:
+        """E-Stop now (motor power off); holds until ``release_estop``."""
+        ...
+
+    def release_estop(self) -> None:
+        """Release the E-Stop (the motors stay off until powered on again)."""
+        ...
 
 
 class EStopError(LocoHarvError):
@@ -252,15 +275,24 @@ class SafeRobot:
             self._estop_reason = reason
             self._base_moving = False
         self._record({"command": "estop", "reason": reason}, sent=True)
-        self.robot.stop()
+        if isinstance(self.robot, SupportsEStop):
+            self.robot.estop()
+        else:
+            self.robot.stop()
         logger.warning("E-Stop: %s", reason)
 
     def release(self) -> None:
-        """Unlatch the E-Stop (nothing moves until the next command)."""
+        """Unlatch the E-Stop (nothing moves until the next command; a backend with its own
+        E-Stop releases it, and its motors stay off until powered on)."""
         with self._lock:
             self._estop_reason = None
             self._covered_until = -math.inf
-        self._record({"command": "release"}, sent=False)
+        robot = self.robot
+        if isinstance(robot, SupportsEStop):
+            self._record({"command": "release"}, sent=True)
+            robot.release_estop()
+        else:
+            self._record({"command": "release"}, sent=False)
 
     def _check_estop(self, command: str) -> None:
         reason = self._estop_reason

@@ -12,11 +12,20 @@ The emulated robot:
   time; reference time and knot times as sent);
 - the base integrates an ``SE2VelocityCommand`` in its body frame until the command's end time,
   then stops (as Spot does: a velocity command carries its own deadline);
-- a full-body stop freezes both where they are;
-- the software E-Stop: once an endpoint is registered, a check-in must arrive within its timeout,
-  or the robot cuts motor power (everything stops; motion commands answer
-  ``STATUS_NOT_POWERED_ON`` until the motors are powered on again). That is what stops the robot
-  when the client disappears;
+- a full-body stop freezes both where they are; a safe power off sits, then powers off;
+- the body lease: ``acquire`` fails with ``RESOURCE_ALREADY_CLAIMED`` while another client (the
+  tablet, :meth:`SpotEmulator.add_other_client`) holds it; ``take`` pre-empts the holder, whose
+  lease is then older than the active one;
+- the software E-Stop as Boston Dynamics documents it (docs/concepts/estop_service.md): a
+  configuration (one ``PDB_rooted`` slot at boot) that endpoints register against, several
+  per role; every endpoint's first check-in has no valid challenge and changes nothing; the
+  motors power on only while every endpoint checks in at NONE; an endpoint that asserts CUT
+  or SETTLE_THEN_CUT, or misses its check-in for its timeout, cuts the motors (everything
+  stops; motion commands answer ``STATUS_NOT_POWERED_ON`` until powered on again); setting a
+  new configuration forgets every registered endpoint and cuts the motors; deregistering with
+  the motors on is refused;
+- ``robot.events`` records power and posture changes in order (``power_on``, ``stand``,
+  ``sit``, ``power_off``, ``cut``) so tests can check how the robot was stopped;
 - the hand camera returns a synthetic colour image and a depth image in the colour frame
   (``hand_depth_in_hand_color_frame``), with pinhole intrinsics and the sensor's pose.
 
@@ -28,6 +37,7 @@ client loads ``ca_path`` instead of Boston Dynamics' root.
 from __future__ import annotations
 
 import logging
+import secrets
 import threading
 import time
 from concurrent import futures
@@ -138,17 +148,36 @@ class SpotEmulator:
             self._supervisor = None
 
     def restart(self) -> None:
-        """A robot reboot: stop, forget tokens, leases and the E-Stop, and serve again."""
+        """A robot reboot: stop, forget tokens, the lease and the E-Stop endpoints (the
+        configuration stays), and serve again."""
         self.stop()
         s = self.services
         with s.lock:
             s.tokens.clear()
             s.lease = None
-            s.estop_endpoint = None
+            s.lease_epoch = secrets.token_hex(8)
+            s.estop_endpoints.clear()
             s.robot.halt(s.clock())
-            s.robot.motors_on = False
-            s.robot.estopped = False
+            s.robot.motors_on = s.robot.standing = False
+            s.now()
         self.start()
+
+    def add_other_client(
+        self,
+        name: str = "tablet",
+        lease: bool = True,
+        estop: bool = True,
+        powered: bool = False,
+        estop_timeout_s: float | None = None,
+    ) -> Any:
+        """Another client on the robot (``ServiceState.add_other_client``); its lease."""
+        with self.services.lock:
+            return self.services.add_other_client(name, lease, estop, powered, estop_timeout_s)
+
+    def drop_other_client(self, name: str = "tablet") -> None:
+        """The other client's E-Stop endpoint stops checking in."""
+        with self.services.lock:
+            self.services.drop_other_client(name)
 
     def __enter__(self) -> SpotEmulator:
         return self.start()

@@ -1,7 +1,9 @@
 """The local Spot's robot services: robot-state, robot-command and the hand camera's images.
 
-The arm follows ``ArmJointMoveCommand`` trajectories, the base integrates an
-``SE2VelocityCommand`` until its end time, a full-body stop freezes both
+The arm follows ``ArmJointMoveCommand`` trajectories of at most ``MAX_ARM_TRAJECTORY_POINTS``
+(longer ones are refused, as the robot refuses them; the limits each one carries are recorded),
+the base integrates an ``SE2VelocityCommand`` until its end time, a full-body stop freezes both,
+a safe power off sits and then powers off
 (:mod:`locoharv.drivers.spot_emulator.emulator` describes the whole robot); the hand camera
 returns a synthetic colour image and a depth image in the colour frame, with pinhole intrinsics
 and the sensor's pose.
@@ -27,6 +29,7 @@ from bosdyn.api import (
 from bosdyn.api.arm_command_pb2 import ArmJointMoveCommand
 from numpy.typing import NDArray
 
+from locoharv.drivers.spot_commands import MAX_ARM_TRAJECTORY_POINTS
 from locoharv.drivers.spot_emulator.state import ArmMotion, ServiceState, seconds_of, stamp
 from locoharv.robot.arms import arm_chain
 from locoharv.robot.transforms import inverse
@@ -137,6 +140,11 @@ class _RobotCommand(robot_command_service_pb2_grpc.RobotCommandServiceServicer):
                 s.robot.halt(t)
                 r.status = R.STATUS_OK
                 return self._accept(request, r, t, t)
+            if command.full_body_command.HasField("safe_power_off_request"):
+                # Spot sits, then cuts motor power (basic_command.proto SafePowerOffCommand).
+                s.robot.sit_and_power_off(t, "safe power off")
+                r.status = R.STATUS_OK
+                return self._accept(request, r, t, t)
             if not s.robot.motors_on:
                 r.status, r.message = R.STATUS_NOT_POWERED_ON, "motors are off"
                 return s.header(request, r, t)
@@ -146,7 +154,21 @@ class _RobotCommand(robot_command_service_pb2_grpc.RobotCommandServiceServicer):
                 if not sync.arm_command.HasField("arm_joint_move_command"):
                     r.status, r.message = R.STATUS_UNSUPPORTED, "only ArmJointMoveCommand"
                     return s.header(request, r, t)
-                end = max(end, self._arm(sync.arm_command.arm_joint_move_command.trajectory, t))
+                trajectory = sync.arm_command.arm_joint_move_command.trajectory
+                if len(trajectory.points) > MAX_ARM_TRAJECTORY_POINTS:
+                    r.status = R.STATUS_INVALID_REQUEST
+                    r.message = (
+                        f"{len(trajectory.points)} trajectory points; an ArmJointTrajectory "
+                        f"takes at most {MAX_ARM_TRAJECTORY_POINTS}"
+                    )
+                    return s.header(request, r, t)
+                s.robot.arm_limits.append(
+                    tuple(  # type: ignore[arg-type]
+                        getattr(trajectory, f).value if trajectory.HasField(f) else None
+                        for f in ("maximum_velocity", "maximum_acceleration")
+                    )
+                )
+                end = max(end, self._arm(trajectory, t))
             if sync.HasField("mobility_command"):
                 mobility = sync.mobility_command
                 if mobility.HasField("se2_velocity_request"):
@@ -157,12 +179,22 @@ class _RobotCommand(robot_command_service_pb2_grpc.RobotCommandServiceServicer):
                     )
                     s.robot.velocity_until = seconds_of(v.end_time)
                     end = max(end, s.robot.velocity_until)
-                elif not (mobility.HasField("stand_request") or mobility.HasField("stop_request")):
-                    r.status, r.message = R.STATUS_UNSUPPORTED, "mobility: velocity, stand, stop"
-                    return s.header(request, r, t)
+                elif mobility.HasField("stand_request"):
+                    if not s.robot.standing:
+                        s.robot.standing = True
+                        s.robot.events.append(("stand", request.header.client_name))
+                elif mobility.HasField("sit_request"):
+                    s.robot.halt(t)
+                    if s.robot.standing:
+                        s.robot.standing = False
+                        s.robot.events.append(("sit", request.header.client_name))
                 elif mobility.HasField("stop_request"):
                     s.robot.advance_base(t)
                     s.robot.base_velocity = np.zeros(3)
+                else:
+                    r.status = R.STATUS_UNSUPPORTED
+                    r.message = "mobility: velocity, stand, sit, stop"
+                    return s.header(request, r, t)
             r.status = R.STATUS_OK
             return self._accept(request, r, t, end)
 
@@ -211,6 +243,12 @@ class _RobotCommand(robot_command_service_pb2_grpc.RobotCommandServiceServicer):
                 r.feedback.full_body_feedback.status = processing
                 r.feedback.full_body_feedback.stop_feedback.SetInParent()
                 return s.header(request, r, t)
+            if command.full_body_command.HasField("safe_power_off_request"):
+                r.feedback.full_body_feedback.status = processing
+                r.feedback.full_body_feedback.safe_power_off_feedback.status = (
+                    basic_command_pb2.SafePowerOffCommand.Feedback.STATUS_POWERED_OFF
+                )
+                return s.header(request, r, t)
             sync_fb = r.feedback.synchronized_feedback
             sync = command.synchronized_command
             if sync.HasField("mobility_command"):
@@ -218,6 +256,10 @@ class _RobotCommand(robot_command_service_pb2_grpc.RobotCommandServiceServicer):
                 if sync.mobility_command.HasField("stand_request"):
                     sync_fb.mobility_command_feedback.stand_feedback.status = (
                         basic_command_pb2.StandCommand.Feedback.STATUS_IS_STANDING
+                    )
+                elif sync.mobility_command.HasField("sit_request"):
+                    sync_fb.mobility_command_feedback.sit_feedback.status = (
+                        basic_command_pb2.SitCommand.Feedback.STATUS_IS_SITTING
                     )
             if sync.HasField("arm_command"):
                 arm_fb = sync_fb.arm_command_feedback

@@ -3,6 +3,7 @@ power, and the interceptor that asks every other service for the token auth hand
 
 from __future__ import annotations
 
+import logging
 import secrets
 from typing import Any
 
@@ -24,7 +25,13 @@ from bosdyn.api import (
     time_sync_service_pb2_grpc,
 )
 
-from locoharv.drivers.spot_emulator.state import ServiceState, stamp
+from locoharv.drivers.spot_emulator.state import (
+    DEFAULT_ESTOP_ROLE,
+    PDB_ROOTED_MAX_TIMEOUT_S,
+    ServiceState,
+    seconds_of,
+    stamp,
+)
 from locoharv.drivers.spot_emulator.tls import AUTHORITY
 
 __all__ = ["CLOCK_ID", "SERVICES", "AuthInterceptor", "add_session_services"]
@@ -42,6 +49,8 @@ SERVICES = {
     "robot-command": "bosdyn.api.RobotCommandService",
     "image": "bosdyn.api.ImageService",
 }
+log = logging.getLogger(__name__)
+
 _OPEN_SERVICES = ("bosdyn.api.AuthService", "bosdyn.api.RobotIdService")
 CLOCK_ID = "locoharv-spot-emulator"
 # A reply's round trip on loopback, reported by time sync [s].
@@ -122,15 +131,11 @@ class _TimeSync(time_sync_service_pb2_grpc.TimeSyncServiceServicer):
 
 
 class _Lease(lease_service_pb2_grpc.LeaseServiceServicer):
+    """The body lease: acquire only when unclaimed, take pre-empts the holder (its lease is
+    then older than the active one, and its commands answer ``STATUS_OLDER``)."""
+
     def __init__(self, s: ServiceState) -> None:
         self.s = s
-
-    def _grant(self, request: Any) -> lease_pb2.Lease:
-        s = self.s
-        epoch = secrets.token_hex(8)
-        s.lease = lease_pb2.Lease(resource="body", epoch=epoch, sequence=[1])
-        s.lease_owner = lease_pb2.LeaseOwner(client_name=request.header.client_name)
-        return s.lease
 
     def TakeLease(self, request: Any, context: Any) -> Any:
         t = self.s.clock()
@@ -139,9 +144,12 @@ class _Lease(lease_service_pb2_grpc.LeaseServiceServicer):
             if request.resource != "body":
                 r.status = lease_pb2.TakeLeaseResponse.STATUS_INVALID_RESOURCE
             else:
+                previous = self.s.lease_owner.client_name if self.s.lease is not None else ""
                 r.status = lease_pb2.TakeLeaseResponse.STATUS_OK
-                r.lease.CopyFrom(self._grant(request))
+                r.lease.CopyFrom(self.s.grant_lease(request.header.client_name))
                 r.lease_owner.CopyFrom(self.s.lease_owner)
+                if previous:
+                    log.warning("Spot emulator: lease taken from %s", previous)
         return self.s.header(request, r, t)
 
     def AcquireLease(self, request: Any, context: Any) -> Any:
@@ -155,7 +163,7 @@ class _Lease(lease_service_pb2_grpc.LeaseServiceServicer):
                 r.lease_owner.CopyFrom(self.s.lease_owner)
             else:
                 r.status = lease_pb2.AcquireLeaseResponse.STATUS_OK
-                r.lease.CopyFrom(self._grant(request))
+                r.lease.CopyFrom(self.s.grant_lease(request.header.client_name))
                 r.lease_owner.CopyFrom(self.s.lease_owner)
         return self.s.header(request, r, t)
 
@@ -163,7 +171,12 @@ class _Lease(lease_service_pb2_grpc.LeaseServiceServicer):
         t = self.s.clock()
         r = lease_pb2.ReturnLeaseResponse()
         with self.s.lock:
-            if self.s.lease is not None and request.lease.epoch == self.s.lease.epoch:
+            active = self.s.lease
+            if (
+                active is not None
+                and request.lease.epoch == active.epoch
+                and list(request.lease.sequence[:1]) == list(active.sequence)
+            ):
                 self.s.lease = None
                 r.status = lease_pb2.ReturnLeaseResponse.STATUS_OK
             else:
@@ -188,6 +201,14 @@ class _Lease(lease_service_pb2_grpc.LeaseServiceServicer):
 
 
 class _Estop(estop_service_pb2_grpc.EstopServiceServicer):
+    """The software E-Stop (docs/concepts/estop_service.md): a configuration of endpoint slots,
+    endpoints registered against it (several may share a role), challenge-response check-ins.
+
+    Setting a configuration forgets every registered endpoint and cuts the motors; a check-in
+    with a wrong challenge response (every endpoint's first) changes nothing but hands out the
+    next challenge; deregistering with the motors on is refused (``STATUS_MOTORS_ON``).
+    """
+
     def __init__(self, s: ServiceState) -> None:
         self.s = s
 
@@ -206,61 +227,83 @@ class _Estop(estop_service_pb2_grpc.EstopServiceServicer):
             else:
                 config = estop_pb2.EstopConfig()
                 config.CopyFrom(request.config)
-                config.unique_id = str(int(self.s.estop_config.unique_id) + 1)
-                for i, ep in enumerate(config.endpoints):
-                    ep.unique_id = f"endpoint-{config.unique_id}-{i}"
-                self.s.estop_config = config
+                self.s.replace_estop_config(config, t)
                 r.status = estop_pb2.SetEstopConfigResponse.STATUS_SUCCESS
-                r.active_config.CopyFrom(config)
+                r.active_config.CopyFrom(self.s.estop_config)
         return self.s.header(request, r, t)
 
     def RegisterEstopEndpoint(self, request: Any, context: Any) -> Any:
         t = self.s.clock()
-        r = estop_pb2.RegisterEstopEndpointResponse()
+        R = estop_pb2.RegisterEstopEndpointResponse
+        r = R()
         with self.s.lock:
-            if request.target_config_id != self.s.estop_config.unique_id:
-                r.status = estop_pb2.RegisterEstopEndpointResponse.STATUS_CONFIG_MISMATCH
+            s = self.s
+            roles = {e.role for e in s.estop_config.endpoints}
+            new = request.new_endpoint
+            timeout = seconds_of(new.timeout)
+            target = request.target_endpoint.unique_id
+            if request.target_config_id != s.estop_config.unique_id:
+                r.status = R.STATUS_CONFIG_MISMATCH
+            elif request.target_endpoint.role not in roles or (
+                target and target not in s.estop_endpoints
+            ):
+                r.status = R.STATUS_ENDPOINT_MISMATCH
+            elif timeout <= 0 or (
+                new.role == DEFAULT_ESTOP_ROLE and timeout > PDB_ROOTED_MAX_TIMEOUT_S
+            ):
+                r.status = R.STATUS_INVALID_ENDPOINT
             else:
-                ep = estop_pb2.EstopEndpoint()
-                ep.CopyFrom(request.new_endpoint)
-                if not ep.unique_id:
-                    ep.unique_id = request.target_endpoint.unique_id or "endpoint"
-                self.s.estop_endpoint = ep
-                self.s.estop_last_checkin = t
-                r.status = estop_pb2.RegisterEstopEndpointResponse.STATUS_SUCCESS
-                r.new_endpoint.CopyFrom(ep)
+                if target:
+                    del s.estop_endpoints[target]  # replacing an active endpoint
+                r.status = R.STATUS_SUCCESS
+                r.new_endpoint.CopyFrom(s.register_estop_endpoint(new, t))
         return self.s.header(request, r, t)
 
     def DeregisterEstopEndpoint(self, request: Any, context: Any) -> Any:
         t = self.s.clock()
-        r = estop_pb2.DeregisterEstopEndpointResponse()
+        R = estop_pb2.DeregisterEstopEndpointResponse
+        r = R()
         with self.s.lock:
-            self.s.estop_endpoint = None
-            r.status = estop_pb2.DeregisterEstopEndpointResponse.STATUS_SUCCESS
+            s = self.s
+            s.now()
+            if request.target_config_id != s.estop_config.unique_id:
+                r.status = R.STATUS_CONFIG_MISMATCH
+            elif request.target_endpoint.unique_id not in s.estop_endpoints:
+                r.status = R.STATUS_ENDPOINT_MISMATCH
+            elif s.robot.motors_on:
+                r.status = R.STATUS_MOTORS_ON
+            else:
+                del s.estop_endpoints[request.target_endpoint.unique_id]
+                r.status = R.STATUS_SUCCESS
         return self.s.header(request, r, t)
 
     def EstopCheckIn(self, request: Any, context: Any) -> Any:
         t = self.s.clock()
-        r = estop_pb2.EstopCheckInResponse()
+        R = estop_pb2.EstopCheckInResponse
+        r = R()
         with self.s.lock:
             s = self.s
             s.now()
-            ep = s.estop_endpoint
-            if ep is None or request.endpoint.unique_id != ep.unique_id:
-                r.status = estop_pb2.EstopCheckInResponse.STATUS_ENDPOINT_UNKNOWN
-            elif s.estop_challenge and request.response != (
-                ~s.estop_challenge & 0xFFFFFFFFFFFFFFFF
+            ep = s.estop_endpoints.get(request.endpoint.unique_id)
+            if ep is None:
+                r.status = R.STATUS_ENDPOINT_UNKNOWN
+                return s.header(request, r, t)
+            if ep.challenge is None or (request.challenge, request.response) != (
+                ep.challenge,
+                ~ep.challenge & 0xFFFFFFFFFFFFFFFF,
             ):
-                r.status = estop_pb2.EstopCheckInResponse.STATUS_INCORRECT_CHALLENGE_RESPONSE
+                r.status = R.STATUS_INCORRECT_CHALLENGE_RESPONSE
             else:
-                r.status = estop_pb2.EstopCheckInResponse.STATUS_OK
-                s.estop_last_checkin = t
-                if request.stop_level != estop_pb2.ESTOP_LEVEL_NONE:
-                    s.cut(t)
-                elif s.robot.estopped:
-                    s.robot.estopped = False  # released: motors stay off until powered on
-            s.estop_challenge = secrets.randbits(63)
-            r.challenge = s.estop_challenge
+                r.status = R.STATUS_OK
+                ep.last_valid, ep.level = t, request.stop_level
+                why = f"E-Stop from {ep.endpoint.name}"
+                if request.stop_level == estop_pb2.ESTOP_LEVEL_CUT:
+                    s.robot.cut(t, why)
+                elif request.stop_level == estop_pb2.ESTOP_LEVEL_SETTLE_THEN_CUT:
+                    s.robot.cut(t, why, settle=True)
+            ep.challenge = secrets.randbits(63)
+            r.challenge = ep.challenge
+            s.now()
         return self.s.header(request, r, t)
 
     def GetEstopSystemStatus(self, request: Any, context: Any) -> Any:
@@ -268,9 +311,10 @@ class _Estop(estop_service_pb2_grpc.EstopServiceServicer):
         r = estop_pb2.GetEstopSystemStatusResponse()
         with self.s.lock:
             self.s.now()
-            r.status.stop_level = (
-                estop_pb2.ESTOP_LEVEL_CUT if self.s.robot.estopped else estop_pb2.ESTOP_LEVEL_NONE
-            )
+            r.status.stop_level = self.s.estop_level(t)
+            for ep in self.s.estop_endpoints.values():
+                status = r.status.endpoints.add(stop_level=ep.level or estop_pb2.ESTOP_LEVEL_CUT)
+                status.endpoint.CopyFrom(ep.endpoint)
         return self.s.header(request, r, t)
 
 
@@ -288,14 +332,15 @@ class _Power(power_service_pb2_grpc.PowerServiceServicer):
             if r.lease_use_result.status != lease_pb2.LeaseUseResult.STATUS_OK:
                 r.status = power_pb2.STATUS_UNKNOWN
             elif request.request == power_pb2.PowerCommandRequest.REQUEST_ON_MOTORS:
-                if s.robot.estopped:
+                if s.estop_level(t) != estop_pb2.ESTOP_LEVEL_NONE:
                     r.status = power_pb2.STATUS_ESTOPPED
                 else:
+                    if not s.robot.motors_on:
+                        s.robot.events.append(("power_on", request.header.client_name))
                     s.robot.motors_on = True
                     r.status = power_pb2.STATUS_SUCCESS
             elif request.request == power_pb2.PowerCommandRequest.REQUEST_OFF_MOTORS:
-                s.robot.halt(t)
-                s.robot.motors_on = False
+                s.robot.cut(t, "power off, cut immediately")
                 r.status = power_pb2.STATUS_SUCCESS
             else:
                 r.status = power_pb2.STATUS_INTERNAL_ERROR
