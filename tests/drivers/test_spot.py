@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import itertools
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from bosdyn.api import robot_command_pb2
+from local_spot import local_spot_config
 
-from locoharv.drivers.spot import SpotCommandError, SpotConfig, SpotConnectionError, SpotDriver
+from locoharv.drivers.spot import SpotCommandError, SpotConnectionError, SpotDriver
 from locoharv.drivers.spot_commands import (
     MAX_ARM_TRAJECTORY_POINTS,
     arm_joint_move_command,
@@ -83,27 +83,8 @@ def test_velocity_and_stop_commands_are_valid_protobufs() -> None:
     assert stop_command().full_body_command.HasField("stop_request")
 
 
-@pytest.fixture()
-def spot(tmp_path: Path):
-    with SpotEmulator(tmp_path) as emulator:
-        yield emulator
-
-
-def _config(emulator: SpotEmulator, **kw: object) -> SpotConfig:
-    base = dict(
-        hostname="127.0.0.1",
-        port=emulator.port,
-        password="password",
-        ca_cert=str(emulator.ca_path),
-        estop_timeout_s=1.0,
-        rpc_timeout_s=1.0,
-    )
-    base.update(kw)
-    return SpotConfig(**base)  # type: ignore[arg-type]
-
-
 def test_a_whole_session_lost_connection_and_recovery(spot: SpotEmulator) -> None:
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     s = spot.services
     # Authenticated, time-synced, lease acquired, E-Stop endpoint registered, powered, standing.
     assert s.tokens and s.lease is not None and len(s.estop_endpoints) == 1
@@ -158,7 +139,7 @@ def test_a_whole_session_lost_connection_and_recovery(spot: SpotEmulator) -> Non
 
 
 def test_follow_reports_a_connection_lost_mid_motion(spot: SpotEmulator) -> None:
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     traj = _ramp(driver.arm_joint_positions(), np.zeros(6), 2.0, 21)
     import threading
 
@@ -170,8 +151,8 @@ def test_follow_reports_a_connection_lost_mid_motion(spot: SpotEmulator) -> None
 
 def test_wrong_password_and_read_only_sessions(spot: SpotEmulator) -> None:
     with pytest.raises(SpotCommandError):
-        SpotDriver(_config(spot, password="nope")).connect()
-    driver = SpotDriver(_config(spot), read_only=True).connect()
+        SpotDriver(local_spot_config(spot, password="nope")).connect()
+    driver = SpotDriver(local_spot_config(spot), read_only=True).connect()
     assert spot.services.lease is None and not spot.services.estop_endpoints
     assert not driver.motors_on()
     with pytest.raises(SpotCommandError, match="read-only"):

@@ -12,39 +12,20 @@ from __future__ import annotations
 
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from bosdyn.api import lease_pb2
+from local_spot import local_spot_config
 
 from locoharv.drivers.hardware import HardwareRobot
-from locoharv.drivers.spot import SpotCommandError, SpotConfig, SpotDriver
+from locoharv.drivers.spot import SpotCommandError, SpotDriver
 from locoharv.drivers.spot_commands import MAX_ARM_TRAJECTORY_POINTS, arm_joint_move_command
 from locoharv.drivers.spot_emulator import SpotEmulator
 from locoharv.mission.safety import SafeRobot
 from locoharv.robot.spot_constants import ARM_JOINT_ACCEL_LIMITS_RAD_S2, ARM_JOINT_NAMES, ARM_JOINTS
 from locoharv.robot.trajectory import JointTrajectory
-
-
-@pytest.fixture()
-def spot(tmp_path: Path):
-    with SpotEmulator(tmp_path) as emulator:
-        yield emulator
-
-
-def _config(emulator: SpotEmulator, **kw: object) -> SpotConfig:
-    base = dict(
-        hostname="127.0.0.1",
-        port=emulator.port,
-        password="password",
-        ca_cert=str(emulator.ca_path),
-        estop_timeout_s=1.0,
-        rpc_timeout_s=1.0,
-    )
-    base.update(kw)
-    return SpotConfig(**base)  # type: ignore[arg-type]
 
 
 def _ramp(q0: np.ndarray, q1: np.ndarray, duration: float, n: int) -> JointTrajectory:
@@ -88,7 +69,7 @@ def test_the_estop_joins_the_tablets_configuration_and_never_cuts_a_standing_rob
     spot.add_other_client("tablet", lease=False, estop=True, powered=True)
     s = spot.services
     events_before = len(s.robot.events)
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     with s.lock:
         names = sorted(ep.endpoint.name for ep in s.estop_endpoints.values())
         assert s.estop_config.unique_id == "1"  # the robot's configuration, not a new one
@@ -106,7 +87,7 @@ def test_replacing_the_estop_configuration_needs_the_flag_and_the_motors_off(
     spot.add_other_client("tablet", lease=False, estop=True, powered=True)
     s = spot.services
     with pytest.raises(SpotCommandError, match="while the motors are on") as refused:
-        SpotDriver(_config(spot, replace_estop_config=True)).connect()
+        SpotDriver(local_spot_config(spot, replace_estop_config=True)).connect()
     assert refused.value.kind == "estop_config"
     with s.lock:
         assert s.robot.motors_on and s.estop_config.unique_id == "1"
@@ -116,7 +97,7 @@ def test_replacing_the_estop_configuration_needs_the_flag_and_the_motors_off(
     # Motors off (the tablet powered down): the explicit flag replaces the configuration.
     with s.lock:
         s.robot.sit_and_power_off(s.clock(), "tablet")
-    driver = SpotDriver(_config(spot, replace_estop_config=True)).connect()
+    driver = SpotDriver(local_spot_config(spot, replace_estop_config=True)).connect()
     with s.lock:
         assert s.estop_config.unique_id == "2"
         assert [ep.endpoint.name for ep in s.estop_endpoints.values()] == ["locoharv-estop"]
@@ -146,7 +127,7 @@ def test_the_local_spot_cuts_the_motors_when_the_configuration_is_replaced(
 
 def test_a_lost_check_in_of_any_endpoint_stops_the_robot(spot: SpotEmulator) -> None:
     spot.add_other_client("tablet", lease=False, estop=True, estop_timeout_s=0.5)
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     assert driver.motors_on()
     driver.command_velocity(0.3, 0.0, 0.0)
     spot.drop_other_client("tablet")  # the tablet goes out of range: its check-ins stop
@@ -168,7 +149,7 @@ def test_our_own_lost_check_in_stops_the_robot(
 ) -> None:
     from bosdyn.client.estop import EstopEndpoint
 
-    driver = SpotDriver(_config(spot, estop_timeout_s=0.6)).connect()
+    driver = SpotDriver(local_spot_config(spot, estop_timeout_s=0.6)).connect()
     assert driver.motors_on()
     # The check-ins stop reaching the robot (a hung process, a dead link).
     monkeypatch.setattr(EstopEndpoint, "check_in_at_level", lambda self, level, **kw: None)
@@ -195,14 +176,14 @@ def test_the_lease_is_acquired_and_taken_only_on_request(spot: SpotEmulator) -> 
     other.shutdown()
 
     with pytest.raises(SpotCommandError, match="held by 'tablet'") as refused:
-        SpotDriver(_config(spot)).connect()
+        SpotDriver(local_spot_config(spot)).connect()
     assert refused.value.kind == "lease_claimed"
     with s.lock:
         assert s.lease_owner.client_name == "tablet"
         assert s.lease_ok(tablet_lease).status == lease_pb2.LeaseUseResult.STATUS_OK
         assert len(s.estop_endpoints) == 1  # nothing registered on the way out
 
-    driver = SpotDriver(_config(spot, take_lease=True)).connect()
+    driver = SpotDriver(local_spot_config(spot, take_lease=True)).connect()
     with s.lock:
         assert s.lease_owner.client_name.startswith("locoharv")
         # The tablet is pre-empted: its lease is now older than the active one.
@@ -215,7 +196,7 @@ def test_the_lease_is_acquired_and_taken_only_on_request(spot: SpotEmulator) -> 
 
 
 def test_close_sits_and_powers_off_before_letting_go(spot: SpotEmulator) -> None:
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     assert _kinds(spot) == ["power_on", "stand"]
     driver.close()
     s = spot.services
@@ -245,7 +226,7 @@ class _CtrlC:
 
 def test_ctrl_c_during_a_follow_stops_sits_and_powers_off(spot: SpotEmulator) -> None:
     s = spot.services
-    with pytest.raises(KeyboardInterrupt), SpotDriver(_config(spot)).connect() as driver:
+    with pytest.raises(KeyboardInterrupt), SpotDriver(local_spot_config(spot)).connect() as driver:
         goal = np.array([0.0, -1.2, 1.8, 0.0, 0.6, 0.0])
         driver.follow_arm(_ramp(driver.arm_joint_positions(), goal, 3.0, 31), _CtrlC())  # type: ignore[arg-type]
     with s.lock:
@@ -276,7 +257,7 @@ def test_ctrl_c_while_connecting_powers_off_again(
 
     monkeypatch.setattr(bosdyn.client.robot_command, "blocking_stand", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        SpotDriver(_config(spot)).connect()
+        SpotDriver(local_spot_config(spot)).connect()
     s = spot.services
     with s.lock:
         assert [k for k, _ in s.robot.events] == ["power_on", "power_off"]
@@ -291,7 +272,7 @@ def test_arm_trajectories_stay_within_the_sdk_limit_and_carry_the_arm_limits(
 ) -> None:
     from bosdyn.client.exceptions import ResponseError
 
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     goal = np.array([0.0, -1.2, 1.8, 0.0, 0.6, 0.0])
     report = driver.follow_arm(_ramp(driver.arm_joint_positions(), goal, 2.4, 25))
     assert report.completed and report.commands == 25
@@ -335,7 +316,7 @@ def test_the_estop_endpoint_is_deregistered_with_the_rpc_timeout(
         return deregister(self, *args, **kwargs)
 
     monkeypatch.setattr(EstopClient, "deregister", spy)
-    driver = SpotDriver(_config(spot, rpc_timeout_s=0.8)).connect()
+    driver = SpotDriver(local_spot_config(spot, rpc_timeout_s=0.8)).connect()
     driver.close()
     assert calls == [{"timeout": 0.8}]
     assert not spot.services.estop_endpoints  # and it went through (motors off first)
@@ -362,7 +343,9 @@ def test_safe_robot_estop_cuts_the_motors_where_stop_does_not(
     spot: SpotEmulator, level: str | None
 ) -> None:
     # None: the default, settle_then_cut.
-    driver = SpotDriver(_config(spot, **({"estop_level": level} if level else {}))).connect()
+    driver = SpotDriver(
+        local_spot_config(spot, **({"estop_level": level} if level else {}))
+    ).connect()
     servos = _Servos()
     robot = HardwareRobot(driver, servos, camera=None, camera_source="none")  # type: ignore[arg-type]
     safe = SafeRobot(robot, watchdog_thread=False)
@@ -390,7 +373,7 @@ def test_safe_robot_estop_cuts_the_motors_where_stop_does_not(
 
 
 def test_estop_reaches_the_robot_from_another_thread_during_a_follow(spot: SpotEmulator) -> None:
-    driver = SpotDriver(_config(spot)).connect()
+    driver = SpotDriver(local_spot_config(spot)).connect()
     goal = np.array([0.0, -1.2, 1.8, 0.0, 0.6, 0.0])
     threading.Timer(0.5, driver.estop).start()
     report = driver.follow_arm(_ramp(driver.arm_joint_positions(), goal, 3.0, 31))

@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from locoharv.mission import (
     DriveConfig,
+    FruitEstimate,
     KeyboardTeleop,
     Operator,
     Prompt,
@@ -20,6 +21,7 @@ from locoharv.mission import (
     TeleopConfig,
     planar_pose,
 )
+from locoharv.mission.operator import CLEAR_CONFIDENCE, nearest_fruit
 
 
 class BaseRobot:
@@ -105,6 +107,47 @@ def test_scripted_operator_error_is_drawn_from_its_generator() -> None:
 
     assert run(1) == run(1)
     assert run(1) != run(2)
+
+
+def _estimate(x: float, y: float, z: float, confidence: float = 0.9) -> FruitEstimate:
+    return FruitEstimate(np.array([x, y, z]), np.array([0.0, 0.0, 1.0]), 0.1, confidence, "t")
+
+
+def test_the_operator_goes_for_the_nearest_clearly_seen_fruit() -> None:
+    X = np.eye(4)
+    far, near = _estimate(3.0, 0.0, 1.1), _estimate(2.5, 0.3, 1.2)
+    assert nearest_fruit([far, near], X) is near
+    # Within the 10 cm a person judges by eye, the lower one.
+    level, low = _estimate(2.5, 0.0, 1.2), _estimate(2.52, 0.03, 1.0)
+    assert nearest_fruit([level, low], X) is low
+    # A doubtful detection is passed over while a clear one is in view, taken when it is all.
+    doubtful = _estimate(2.0, 0.0, 1.1, confidence=CLEAR_CONFIDENCE - 0.2)
+    assert nearest_fruit([far, doubtful], X) is far
+    assert nearest_fruit([doubtful], X) is doubtful
+    assert nearest_fruit([], X) is None
+    hint = ScriptedOperator(lambda: X).choose(BaseRobot(), [far, near], 1.15)
+    assert hint is not None and hint.standoff_m == 1.15
+    np.testing.assert_allclose(hint.position_W, near.center_W)
+
+
+def test_the_operator_stops_the_robot_with_a_persons_placement_error() -> None:
+    def stop(seed: int) -> tuple[float, float, float]:
+        robot = BaseRobot()
+        op = ScriptedOperator(
+            robot.body_pose,
+            rng=np.random.default_rng(seed),
+            placement_error_m=0.05,
+            placement_error_rad=math.radians(3.0),
+        )
+        op.drive_to_standoff(robot, TargetHint(np.array([3.0, 0.0, 1.2]), 1.15))
+        return robot.x, robot.y, robot.yaw
+
+    stops = np.array([stop(seed) for seed in range(24)])
+    # Exact: 1.85 m along x, facing +x. The spread is the error's, not the drive's 3 cm.
+    off = stops - [1.85, 0.0, 0.0]
+    assert 0.02 < float(np.std(off[:, 0])) < 0.09 and 0.02 < float(np.std(off[:, 1])) < 0.09
+    assert math.radians(1.0) < float(np.std(off[:, 2])) < math.radians(6.0)
+    assert stop(3) == stop(3)
 
 
 def test_keyboard_teleop_maps_keys_to_base_commands() -> None:

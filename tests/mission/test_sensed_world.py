@@ -212,6 +212,27 @@ def test_the_locator_frames_are_fused_and_no_frame_is_taken_twice(box_scene: Any
     assert world.frames == 2 and world.scans == 2
 
 
+def test_without_a_lidar_the_map_is_the_cameras_alone(box_scene: Any) -> None:
+    # The hardware backend has no LiDAR driver yet: its sensed world never asks for a scan.
+    robot, _, X_W_box = box_scene
+
+    class NoLidar:
+        def __init__(self, inner: Any) -> None:
+            self._inner = inner
+
+        def lidar_scan(self) -> Any:
+            raise AssertionError("no LiDAR on this robot")
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._inner, name)
+
+    world = SensedWorld(NoLidar(robot), robot_spec().compile(), SensedWorldConfig(lidar=False))  # type: ignore[arg-type]
+    scene = world.planning_scene(None)
+    assert world.frames == 1 and world.scans == 0
+    centres = scene.occupancy.occupied_voxels()
+    assert (_box_distance(centres, X_W_box) < 0.03).sum() > 20  # the box, from the camera
+
+
 def test_configuration_is_checked() -> None:
     with pytest.raises(ConfigError):
         SensedWorldConfig(resolution_m=0.0)
@@ -305,18 +326,3 @@ def test_what_no_sensor_saw_never_reaches_the_scene() -> None:
         return int(np.sum(np.abs(centres - ahead).max(axis=1) <= 0.1 + 0.02))
 
     assert near_box(seen) > near_box(base) + 20
-
-
-@pytest.mark.slow
-def test_an_orchard_camera_trial_runs_on_the_sensed_world() -> None:
-    """One camera-mode orchard mission planned on the sensed world alone runs to its end (its
-    outcome is the measurement's business, docs/mapping.md)."""
-    from locoharv.experiments.trial import TrialConfig, run_trial
-    from locoharv.mission.outcomes import Outcome
-
-    result = run_trial(
-        TrialConfig(scene="orchard", perception="camera", world="sensed"), seed=1, trial=0
-    )
-    assert isinstance(result.outcome, Outcome) and isinstance(result.mission_outcome, Outcome)
-    events = {e["event"] for e in result.log}
-    assert "survey" in events

@@ -307,6 +307,11 @@ class NeverCalledOperator:
     def __init__(self) -> None:
         self.prompts: list[Prompt] = []
 
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        return None
+
     def drive_to_standoff(self, robot: Robot, target_hint: TargetHint | None) -> None:
         pass
 
@@ -698,6 +703,90 @@ def test_nothing_visible_is_a_perception_failure() -> None:
     result = mission.run()
     assert result.outcomes == [Outcome.PERCEPTION_FAILURE]
     assert _states(result.log) == ["survey", "done"]
+
+
+class ChoosingOperator(NeverCalledOperator):
+    """Chooses like the scripted operator and records what it saw and where it drove."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[list[FruitEstimate]] = []
+        self.driven: list[TargetHint | None] = []
+
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        self.seen.append(list(estimates))
+        return ScriptedOperator(robot.body_pose).choose(robot, estimates, standoff_m)
+
+    def drive_to_standoff(self, robot: Robot, target_hint: TargetHint | None) -> None:
+        self.driven.append(target_hint)
+
+
+def test_with_no_target_given_the_operator_looks_chooses_and_drives_to_what_it_saw() -> None:
+    robot = FakeRobot()
+    near = ideal_fruit_W(robot.body_pose())
+    far = near + np.array([0.6, 0.2, 0.0])
+    world = FakeWorld(robot, [near, far])  # the fake world's cage takes the first
+    operator = ChoosingOperator()
+    mission, planner = _mission(robot, world, operator=operator, look_at_B_m=(3.0, 0.0, 0.7))
+    result = mission.run()
+    assert result.outcomes == [Outcome.SUCCESS]
+    # It looked (the camera aimed by a planned move, then back), saw both, chose the nearer.
+    assert len(operator.seen) == 1 and len(operator.seen[0]) == 2
+    hint = operator.driven[0]
+    assert hint is not None
+    np.testing.assert_allclose(hint.position_W, near)
+    assert hint.standoff_m == MissionConfig().standoff_fruit_B_m[0]
+    assert [m[0] for m in planner.motions[:2]] == ["spot_arm", "spot_arm"]
+    looks = [e for e in result.log if e["event"] == "look"]
+    assert looks and "2 fruit in view" in looks[-1]["message"]
+    # The survey aimed at the chosen fruit, and it is the first target.
+    np.testing.assert_allclose(result.targets[0].center_W, near)
+    _assert_log_consistent(result.log)
+
+
+def test_an_operator_who_sees_no_fruit_from_near_either_ends_the_mission() -> None:
+    robot = FakeRobot()
+    operator = ChoosingOperator()
+    world = FakeWorld(robot, [])
+    mission, _ = _mission(robot, world, operator=operator, look_at_B_m=(3, 0, 0.7))
+    result = mission.run()
+    assert result.outcomes == [Outcome.PERCEPTION_FAILURE]
+    assert _states(result.log) == ["done"]
+    # Three directions from the start, the walk towards the row, three again; no fruit walk.
+    assert world.calls == 6
+    assert len(operator.driven) == 1 and operator.driven[0] is not None
+    assert operator.driven[0].label == "the row"
+
+
+def test_a_look_that_shows_nothing_pans_then_walks_closer_and_looks_again() -> None:
+    robot = FakeRobot()
+    near = ideal_fruit_W(robot.body_pose())
+    world = FakeWorld(robot, [near])
+    world.blind_calls = {1, 2, 3}  # ahead, left and right from the start show nothing
+    operator = ChoosingOperator()
+    mission, _ = _mission(robot, world, operator=operator, look_at_B_m=(3.0, 0.0, 0.7))
+    result = mission.run()
+    looks = [e["message"] for e in result.log if e["event"] == "look"]
+    assert looks[0] == "no fruit in view; walking 1.2 m closer"
+    # Walked towards the row (1.8 m short of the look point), then to the fruit it saw.
+    row, fruit = operator.driven
+    assert row is not None and row.standoff_m == pytest.approx(1.8)
+    assert fruit is not None
+    np.testing.assert_allclose(fruit.position_W, near)
+    assert world.calls >= 4 and len(operator.seen) == 1 and len(operator.seen[0]) == 1
+    assert result.outcomes == [Outcome.SUCCESS]
+
+
+def test_the_survey_puts_the_fruit_the_operator_chose_first() -> None:
+    robot = FakeRobot()
+    near = ideal_fruit_W(robot.body_pose())
+    chosen = near + np.array([0.3, 0.1, 0.0])
+    world = FakeWorld(robot, [near, chosen])
+    mission, _ = _mission(robot, world)
+    result = mission.run(TargetHint(chosen + 0.02, 1.15, "chosen"))
+    np.testing.assert_allclose(result.targets[0].center_W, chosen)
 
 
 def test_lost_at_perceive_is_target_lost() -> None:

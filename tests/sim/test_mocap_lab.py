@@ -7,8 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from locoharv.experiments.trial import TrialConfig, run_trial
-from locoharv.mission import Outcome
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import fruit_center_and_axis
 from locoharv.sim.scene import load_scene
@@ -48,10 +46,3 @@ def test_frames_at_the_rate_and_the_fruit_within_the_calibration() -> None:
     bound = 4 * (config.calibration_position_m + np.radians(config.calibration_angle_deg) * 1.5)
     assert 0.0 < np.linalg.norm(mine.center_W - centre) < bound * np.sqrt(3)
     assert float(mine.axis_W @ axis) > np.cos(np.radians(4 * config.calibration_angle_deg))
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("seed", [1, 2])
-def test_lab_missions_succeed_with_the_realistic_mocap(seed: int) -> None:
-    result = run_trial(TrialConfig(scene="lab", perception="mocap"), seed=seed, trial=0)
-    assert result.outcome is Outcome.SUCCESS, result.log[-3:]

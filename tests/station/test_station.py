@@ -19,7 +19,7 @@ def backend() -> TwinBackend:
     from locoharv.sim.backend import SimRobot
 
     sim = Simulator(build_world(load_scene("lab"), seed=0))
-    return TwinBackend(sim, SimRobot(sim, np.random.default_rng(0)), 1, 2, 3)
+    return TwinBackend(sim, SimRobot(sim, np.random.default_rng(0)), 1, 2)
 
 
 def test_the_world_is_the_twin_by_default(backend: TwinBackend) -> None:
@@ -44,3 +44,27 @@ def test_the_sensed_world_plans_on_the_robot_alone(backend: TwinBackend) -> None
 def test_an_unknown_world_names_the_choices() -> None:
     with pytest.raises(UnknownNameError, match="twin, sensed"):
         StationConfig(world="truth")  # type: ignore[arg-type]
+
+
+def test_the_scorer_finds_the_fruit_where_it_hung_when_the_estimate_was_taken(
+    backend: TwinBackend, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The sensed world never asks the associator at planning time; after the harvest the fruit
+    # is in the cage, so the scorer looks it up where it was at the estimate's time.
+    from locoharv.sim.fruit import fruit_center_and_axis
+
+    sim, associate = backend.sim, backend.associate
+    associate.record()
+    sim.step(0.25)
+    t = sim.time
+    sim.step(0.25)
+    hung = associate._centres_at(t)[0]
+    assert associate.nearest(hung, time=t) is sim.world.fruits[0]
+    centre_now, _ = fruit_center_and_axis(sim.data, sim.world.fruits[0])
+    assert float(np.linalg.norm(centre_now - hung)) < 0.15  # it hangs on: found either way
+    # Moved away (into the cage, say): gone now, found at the estimate's time.
+    monkeypatch.setattr(
+        associate, "_centres_now", lambda: np.array([hung + np.array([0.0, 0.0, 1.0])])
+    )
+    assert associate.nearest(hung) is None
+    assert associate.nearest(hung, time=t) is sim.world.fruits[0]

@@ -27,8 +27,10 @@ def add_parser(subparsers: common.Subparsers) -> None:
     p.add_argument(
         "--world",
         choices=("twin", "sensed"),
-        default="twin",
-        help="the planner's world: the twin's state, or the robot's camera and LiDAR map",
+        default=None,
+        help="the planner's world: the robot's camera and LiDAR map behind the truth firewall "
+        "(sensed: the default for camera perception), or the twin's state (twin: the default "
+        "for mocap)",
     )
     common.add_detector_model_option(p)
     common.add_set_option(p, "for every trial")
@@ -107,7 +109,7 @@ def cmd_harvest(args: argparse.Namespace) -> int:
     from locoharv.experiments.harvest import run_harvest, trial_config
 
     options = {"detector_model": args.detector_model} if args.detector_model else {}
-    if args.world != "twin":
+    if args.world is not None:
         options["world"] = args.world
     config = trial_config(args.scene, args.perception, args.attempts, overrides, **options)
     console = common.rich_console()

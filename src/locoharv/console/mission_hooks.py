@@ -12,7 +12,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from locoharv.mission.locator import FruitEstimate, FruitLocator
-from locoharv.mission.operator import Prompt, Reaction, ScriptedOperator, TargetHint
+from locoharv.mission.operator import (
+    Prompt,
+    Reaction,
+    ScriptedOperator,
+    TargetHint,
+    nearest_fruit_hint,
+)
 from locoharv.mission.teleop import KeyboardTeleop
 from locoharv.planning.planner import TriManualPlanner, ViewPlan
 from locoharv.planning.scene import PlanningScene
@@ -167,6 +173,12 @@ class ConsoleOperator:
     def __init__(self, session: ConsoleSession) -> None:
         self.session = session
         self._teleop = KeyboardTeleop(session.keys, session.config.teleop, show=session.show_prompt)
+
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        """The nearest fruit the camera shows (the person picks one on the page instead)."""
+        return nearest_fruit_hint(robot, estimates, standoff_m)
 
     def drive_to_standoff(self, robot: Robot, target_hint: TargetHint | None) -> None:
         """Walk to ``target_hint``'s stand-off pose (None: stay)."""

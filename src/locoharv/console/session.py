@@ -67,7 +67,6 @@ from locoharv.perception.pipeline import FruitPerception
 from locoharv.planning.planner import PlannerConfig, TriManualPlanner
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import fruit_center_and_axis
-from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import build_world
@@ -136,14 +135,8 @@ class ConsoleSession:
         sim.reset()
         sim.step(c.settle_s)
         X_WB0 = sim.body_pose("body")
-        self.odometry = LidarOdometry(X_map_body0=X_WB0)
-        base = sim.world.scene.robot
-        self.legs = LegOdometry(
-            X_WB0,
-            base.odometry_drift_fraction,
-            base.odometry_yaw_drift_deg_per_m,
-            np.random.default_rng(np.random.SeedSequence([c.seed, 6, 2])),
-        )
+        # Spot's reported odometry is the motion prior (the robot's own, drifting), as in a trial.
+        self.odometry = LidarOdometry(X_map_body0=self.robot.body_pose())
         h = c.occupancy_half_extent_m
         origin = (X_WB0[0, 3] - h, X_WB0[1, 3] - h, X_WB0[2, 3] - 1.0)
         self.occupancy = VoxelOccupancy(c.occupancy_resolution_m, origin, (2 * h, 2 * h, 4.0))
@@ -171,7 +164,7 @@ class ConsoleSession:
         if now > self._last_scan_time:
             scan = self.robot.lidar_scan()
             self.odometry.update(
-                scan.points, scan.time, self.legs.update(self.sim.body_pose("body"))
+                scan.points, scan.time, np.asarray(self.robot.body_pose(), dtype=float)
             )
             self._last_scan_time = now
             if now - self._last_map_time >= self.config.map_period_s:
@@ -364,12 +357,15 @@ class ConsoleSession:
         perception = c.resolved_perception
         # The mocap's noise from the robot's generator, as before the station (camera: none).
         mocap_seed = int(self._rng.integers(2**31)) if perception == "mocap" else 0
-        backend = TwinBackend(sim, self.robot, mocap_seed, 0, 0)
+        backend = TwinBackend(sim, self.robot, mocap_seed, 0)
         station = build_station(
             StationConfig(
                 perception="mocap" if perception == "mocap" else "camera",
                 mission=mission_config,
                 planner=planner.config,
+                # The console's 3D view is the twin's, and so is its planner's world (issue 17
+                # moves trials to the sensed world; the console follows with the SITL work).
+                world="twin",
             ),
             backend,
             operator=ConsoleOperator(self),

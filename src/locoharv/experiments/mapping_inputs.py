@@ -18,7 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.mapping.occupancy import OccupancyConfig
+from locoharv.mapping.occupancy import OccupancyConfig, depth_points
 
 __all__ = [
     "ARM_POSE_OFFSETS_RAD",
@@ -312,24 +312,3 @@ def _world_distance(
 
 
 # ------------------------------------------------------------------------------ entry points
-
-
-def depth_points(
-    depth: ArrayLike, K: ArrayLike, X_W_depth: ArrayLike, max_width_px: int
-) -> NDArray[np.float64]:
-    """A depth frame's pixels as world points (n, 3) [m], subsampled as
-    :meth:`VoxelOccupancy.insert_depth` does (stride ⌈W / max_width_px⌉, offset stride // 2;
-    pixels without depth skipped): p_W = X_W_depth · (z (u − c_x) / f_x, z (v − c_y) / f_y, z)."""
-    z_full = np.asarray(depth, dtype=np.float32)
-    Km = np.asarray(K, dtype=np.float64)
-    X = np.asarray(X_W_depth, dtype=np.float64)
-    stride = max(1, math.ceil(z_full.shape[1] / max_width_px))
-    z = z_full[stride // 2 :: stride, stride // 2 :: stride]
-    v, u = np.nonzero(np.isfinite(z) & (z > 0))
-    zs = z[v, u].astype(np.float64)
-    u_px = u * stride + stride // 2
-    v_px = v * stride + stride // 2
-    p_C = np.stack(
-        [(u_px - Km[0, 2]) * zs / Km[0, 0], (v_px - Km[1, 2]) * zs / Km[1, 1], zs], axis=1
-    )
-    return np.asarray(p_C @ X[:3, :3].T + X[:3, 3], dtype=np.float64)

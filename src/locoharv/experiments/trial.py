@@ -9,9 +9,12 @@
    :class:`~locoharv.mission.locator.CameraLocator` (an ONNX detector, the shipped one by
    default; the twin's true masks only when asked for by name, ``truth-masks``; a model that
    does not load is an error);
-3. the scripted operator localises with KISS-ICP LiDAR odometry over ``robot.lidar_scan()`` and
-   walks to a stand-off pose in front of the target fruit (orchard); in the lab the robot starts
-   in front of the rig;
+3. in the orchard the scripted operator aims the wrist camera at the row ahead, chooses the
+   nearest fruit the locator shows, and walks to a stand-off pose in front of it on KISS-ICP
+   LiDAR odometry over ``robot.lidar_scan()`` (Spot's odometry as the prior), stopping with a
+   person's placement error; in the lab the robot starts in front of the rig. With camera
+   perception the operator, mission, planner and perception see the twin only through the
+   robot's sensors (``station.firewall``; ``world``);
 4. the mission (``mission.state_machine``) harvests one target;
 5. the twin's truth decides the outcome (``experiments.scoring``): the detachment monitor's
    events (which fruit, which weld, which load broke it) and where the fruit ended up, by the
@@ -30,7 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -45,7 +48,6 @@ from locoharv.experiments.scoring import (
     strict_outcome,
 )
 from locoharv.mission.config import MissionConfig
-from locoharv.mission.operator import TargetHint
 from locoharv.mission.outcomes import Outcome
 from locoharv.mission.states import MissionResult, MissionState
 from locoharv.planning.planner import PlannerConfig, TriManualPlanner
@@ -57,8 +59,15 @@ from locoharv.sim.scene import load_scene
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import build_world
 from locoharv.station.recorder import TrialRecorder, TrialRecording
-from locoharv.station.station import StationConfig, TwinBackend, build_station, detector_identity
-from locoharv.station.twin import choose_target, survey_spot_arm
+from locoharv.station.station import (
+    Station,
+    StationConfig,
+    TwinBackend,
+    build_station,
+    default_world,
+    detector_identity,
+)
+from locoharv.station.twin import choose_target
 
 __all__ = [
     "TrialConfig",
@@ -99,7 +108,12 @@ class TrialConfig:
         overrides: nested scene overrides merged over the scene file (``load_scene``), e.g.
             ``{"wind": {"gust_speed_m_s": 4.0}}`` for the sensitivity sweeps.
         world: the planner's world (``station.WORLD_CHOICES``): ``twin`` (the twin's state)
-            or ``sensed`` (the robot's own model in the map from its camera and LiDAR).
+            or ``sensed`` (the robot's own model in the map from its camera and LiDAR, behind
+            the truth firewall); None: ``sensed`` for camera perception, else ``twin``.
+        look_at_B_m: where the operator aims the wrist camera at the start to choose a fruit,
+            in the body frame (x, y, z) [m]: the row ahead at fruit height (the orchard's row
+            stands 3 m in front of the start; fruit hang 0.5-1 m above the body). Scenes the
+            robot walks in only.
     """
 
     scene: str = "lab"
@@ -113,11 +127,14 @@ class TrialConfig:
     record_rate_hz: float = 10.0
     detector_model: str | None = None
     overrides: Mapping[str, Any] | None = None
-    world: Literal["twin", "sensed"] = "twin"
+    world: Literal["twin", "sensed"] | None = None
+    look_at_B_m: tuple[float, float, float] = (3.0, 0.0, 0.7)
 
     def __post_init__(self) -> None:
         if self.perception not in PERCEPTION_CHOICES:
             raise UnknownNameError("perception", self.perception, PERCEPTION_CHOICES)
+        if self.world is None:
+            object.__setattr__(self, "world", default_world(self.perception))
         if self.attempts < 1:
             raise ValueError(f"attempts must be >= 1, got {self.attempts}")
 
@@ -155,6 +172,8 @@ class TrialResult:
         cage: where the target ended: its centre in the cage's ring frame [m], the fingers'
             angle [rad], and both in-cage tests (``in_volume``, ``within_distance``).
         detector: the detector ``camera`` perception ran (``model``, ``sha256``), or None.
+        peak_torsion_nm: the largest torsion the target's abscission joint carried [N·m]
+            (against the detach threshold: the twist's margin), None without a target.
     """
 
     trial: int
@@ -179,6 +198,7 @@ class TrialResult:
     collateral: dict[str, int] = field(default_factory=dict)
     cage: dict[str, Any] = field(default_factory=dict)
     detector: dict[str, str | None] | None = None
+    peak_torsion_nm: float | None = None
 
     def to_dict(self, recording: bool = True) -> dict[str, Any]:
         """JSON-ready dictionary, with the recording unless ``recording`` is False."""
@@ -202,6 +222,7 @@ class TrialResult:
             "collateral": self.collateral,
             "cage": self.cage,
             "detector": self.detector,
+            "peak_torsion_nm": self.peak_torsion_nm,
             "prompts": self.prompts,
             "log": self.log,
         }
@@ -218,20 +239,28 @@ def trial_seeds(seed: int, trial: int) -> tuple[int, np.random.SeedSequence]:
     return world_seed, sequence
 
 
-def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
+def run_trial(
+    config: TrialConfig,
+    seed: int,
+    trial: int,
+    *,
+    observe: Callable[[Station, Simulator], None] | None = None,
+) -> TrialResult:
     """Run one trial (module docstring).
 
     Args:
         config: the set-up.
         seed: the experiment's seed.
         trial: the trial's index.
+        observe: called with the station and the twin before and after the mission runs (a
+            test auditing what the station's parts hold, ``station.firewall.truth_reachable``).
 
     Returns:
         The outcome by truth and by the mission, timing, log and recording.
     """
     wall0 = time.perf_counter()
     world_seed, sequence = trial_seeds(seed, trial)
-    robot_seq, mocap_seq, operator_seq, odometry_seq = sequence.spawn(4)
+    robot_seq, mocap_seq, operator_seq, _ = sequence.spawn(4)
     scene = load_scene(config.scene, dict(config.overrides) if config.overrides else None)
     world = build_world(scene, world_seed)
     if not world.fruits:
@@ -240,26 +269,22 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
     recorder = TrialRecorder(sim, world.fruits[0], config.record_rate_hz)
     robot = SimRobot(sim, np.random.default_rng(robot_seq))
     sim.step(config.settle_s)
+    # The recorder (truth) follows the fruit an operator would likely choose; the scoring
+    # judges the fruit the mission went for.
     target_index = choose_target(world, sim)
-    target = world.fruits[target_index]
-    recorder.retarget(target)
+    recorder.retarget(world.fruits[target_index])
 
-    backend = TwinBackend(sim, robot, mocap_seq, operator_seq, odometry_seq)
+    backend = TwinBackend(sim, robot, mocap_seq, operator_seq)
+    backend.associate.record()  # the scorer finds the fruit where it hung when estimated
     mission_config = replace(config.mission, attempts_per_fruit=config.attempts, max_fruits=1)
-    planner = TriManualPlanner(world.model, config.planner)
     setup_log: list[dict[str, Any]] = []
-    hint = None
     if scene.approach == "walk":
-        centre, _ = fruit_center_and_axis(sim.data, target)
-        hint = TargetHint(centre, config.standoff_m, f"fruit {target_index}")
-        survey, note = survey_spot_arm(
-            sim, planner, target, config.standoff_m, world.robot_start[:2]
+        # No target is given: the operator looks, chooses and walks (mission APPROACH).
+        mission_config = replace(
+            mission_config,
+            look_at_B_m=config.look_at_B_m,
+            standoff_fruit_B_m=(config.standoff_m, 0.0),
         )
-        if note:
-            setup_log.append(
-                {"time": 0.0, "state": "setup", "event": "survey_pose", "message": note}
-            )
-        mission_config = replace(mission_config, survey_spot_arm_q=tuple(survey))
     station_config = StationConfig(
         perception=config.perception,
         mission=mission_config,
@@ -269,13 +294,17 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         world=config.world,
     )
     detector = detector_identity(config.detector_model) if config.perception == "camera" else None
-    # The sensed world plans on the robot's own model (the station builds that planner); the
-    # twin's planner above only serves the scripted operator's survey pose.
-    reuse = planner if config.world == "twin" else None
-    station = build_station(station_config, backend, planner=reuse)
+    # The twin world plans on the twin's model; the sensed one on the robot's own (the station
+    # builds that planner).
+    planner = TriManualPlanner(world.model, config.planner) if config.world == "twin" else None
+    station = build_station(station_config, backend, planner=planner)
+    if observe is not None:
+        observe(station, sim)
     mission = station.mission
     recorder.state_of = lambda: mission.state.value
-    result: MissionResult = mission.run(hint)
+    result: MissionResult = mission.run(None)
+    if observe is not None:
+        observe(station, sim)
     robot.close()
     associate = backend.associate
 
@@ -286,8 +315,8 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         # The fruit the arms went for, as matched when the harvest was planned; now it may be
         # in the cage, and a neighbour where it hung.
         matched = associate.matched(record.estimate.center_W)
-        if matched is None:
-            nearest = associate.nearest(record.estimate.center_W)
+        if matched is None:  # a world model that never asked (the sensed world)
+            nearest = associate.nearest(record.estimate.center_W, time=record.estimate.time)
             matched = None if nearest is None else nearest.index
         if matched is not None:
             chosen = matched
@@ -349,6 +378,7 @@ def run_trial(config: TrialConfig, seed: int, trial: int) -> TrialResult:
         collateral=collateral_counts(sim.events, chosen),
         cage=cage,
         detector=detector,
+        peak_torsion_nm=None if chosen is None else sim.detachment.peak_loads(chosen)[0],
     )
 
 

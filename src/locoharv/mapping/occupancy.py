@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from locoharv.errors import ConfigError
 from locoharv.mapping.snapshot import Capsule, OccupancySnapshot
 
-__all__ = ["OccupancyConfig", "PointFilter", "VoxelOccupancy", "log_odds"]
+__all__ = ["OccupancyConfig", "PointFilter", "VoxelOccupancy", "depth_points", "log_odds"]
 
 logger = logging.getLogger(__name__)
 
@@ -90,6 +90,33 @@ class OccupancyConfig:
             raise ConfigError(
                 "occupancy.max_range_m, step_fraction and depth_max_width_px must be positive"
             )
+
+
+def depth_points(
+    depth: ArrayLike, K: ArrayLike, X_W_depth: ArrayLike, max_width_px: int
+) -> NDArray[np.float64]:
+    """A depth frame's pixels as world points (n, 3) [m], as :meth:`VoxelOccupancy.insert_depth`
+    takes them: subsampled with the stride s = ⌈W / max_width_px⌉ from offset s // 2, pixels
+    without depth (0, NaN) skipped, p_W = X_W_depth · (z (u − c_x) / f_x, z (v − c_y) / f_y, z).
+
+    Raises:
+        ValueError: ``depth`` is not (H, W).
+    """
+    z_full = np.asarray(depth, dtype=np.float32)
+    if z_full.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got shape {z_full.shape}")
+    Km = np.asarray(K, dtype=np.float64)
+    X = np.asarray(X_W_depth, dtype=np.float64)
+    stride = max(1, math.ceil(z_full.shape[1] / max_width_px))
+    z = z_full[stride // 2 :: stride, stride // 2 :: stride]
+    v, u = np.nonzero(np.isfinite(z) & (z > 0))
+    zs = z[v, u].astype(np.float64)
+    u_px = u * stride + stride // 2
+    v_px = v * stride + stride // 2
+    p_C = np.stack(
+        [(u_px - Km[0, 2]) * zs / Km[0, 0], (v_px - Km[1, 2]) * zs / Km[1, 1], zs], axis=1
+    )  # (n, 3) in the optical frame
+    return np.asarray(p_C @ X[:3, :3].T + X[:3, 3], dtype=np.float64)
 
 
 class VoxelOccupancy:
@@ -268,21 +295,8 @@ class VoxelOccupancy:
             clear_only: back-projected points that clear space up to them but mark nothing
                 (the robot's own body); None: every point marks.
         """
-        z_full = np.asarray(depth, dtype=np.float32)
-        if z_full.ndim != 2:
-            raise ValueError(f"depth must be (H, W), got shape {z_full.shape}")
-        K = np.asarray(K, dtype=np.float64)
         X = np.asarray(X_W_depth, dtype=np.float64)
-        stride = max(1, math.ceil(z_full.shape[1] / self.config.depth_max_width_px))
-        z = z_full[stride // 2 :: stride, stride // 2 :: stride]
-        v, u = np.nonzero(np.isfinite(z) & (z > 0))
-        zs = z[v, u].astype(np.float64)
-        u_px = u * stride + stride // 2
-        v_px = v * stride + stride // 2
-        p_C = np.stack(
-            [(u_px - K[0, 2]) * zs / K[0, 0], (v_px - K[1, 2]) * zs / K[1, 1], zs], axis=1
-        )  # (n, 3) in the optical frame
-        p_W = p_C @ X[:3, :3].T + X[:3, 3]
+        p_W = depth_points(depth, K, X, self.config.depth_max_width_px)
         self._insert_rays(
             X[:3, 3].copy(),
             p_W,

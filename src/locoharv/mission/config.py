@@ -42,7 +42,18 @@ class MissionConfig:
         release_between_fruits: open the cage over the bin before the next target.
         end_effector_time_s: duration of the reset's end-effector commands [s].
         carry_speed_fraction: of the Spot arm's limits, for moves while the cage holds a fruit.
-        survey_spot_arm_q: Spot arm joints the survey looks from [rad]; None: where it is.
+        survey_spot_arm_q: Spot arm joints the survey looks from [rad]; None: aimed at the
+            approach's target (``mission.aim``) when there is one, else where it is.
+        look_at_B_m: with no target given for the approach, the point in the body frame at
+            the start (x, y, z) [m] the operator aims the wrist camera at to choose a fruit
+            (the tree ahead); None: no look (the robot was placed at its fruit).
+        look_yaws_deg: the look's directions, turned about the body's vertical from
+            ``look_at_B_m`` [deg], tried in turn until one shows a fruit: ahead, then 40° to
+            either side, where the row's next trees stand (3.5 m apart, 3 m ahead: 49°, inside
+            the D435i colour camera's ±34.5° once turned 40°).
+        look_advance_m: when no look shows a fruit, the operator walks this far towards the
+            look point and looks again [m] (0: no second look); 1.2 m leaves the row 1.8 m
+            ahead, where fruit look 1.7× larger to the camera than from the start.
         pinch_closure_max: a closed pincher measuring more than this closed on nothing [-].
         pinch_retries: times a missed pinch is tried again before a detach failure [-].
         check_reach: the workspace check also asks the small arms' IK for every target.
@@ -73,6 +84,9 @@ class MissionConfig:
     end_effector_time_s: float = 0.8
     carry_speed_fraction: float = 0.2
     survey_spot_arm_q: tuple[float, ...] | None = None
+    look_at_B_m: tuple[float, float, float] | None = None
+    look_yaws_deg: tuple[float, ...] = (0.0, 40.0, -40.0)
+    look_advance_m: float = 1.2
     pinch_closure_max: float = 0.99
     pinch_retries: int = 1
     check_reach: bool = True

@@ -6,6 +6,8 @@ lies outside the dual arm's workspace, "a message is sent to the operator, promp
 teleoperate the robot and re-initiate the framework". The mission talks to that person through
 this protocol:
 
+- :meth:`Operator.choose`: the fruit to go for, from what the robot's camera shows (the
+  estimates the mission's locator gives from a look at the tree);
 - :meth:`Operator.drive_to_standoff`: the approach, with base velocity commands;
 - :meth:`Operator.on_prompt`: a :class:`Prompt` (message and the offset it is about) in, a
   :class:`Reaction` out: the operator repositioned the robot (and by how much), re-runs without
@@ -13,25 +15,30 @@ this protocol:
 
 :class:`ScriptedOperator` plays the person in unattended runs. It drives from its *localisation
 estimate* (a callable returning the estimated base pose, e.g. LiDAR odometry), not from the
-robot's ground truth, and answers a prompt as a person reading it would: it drives the base by
-the prompted offset and re-runs. :class:`~locoharv.mission.teleop.KeyboardTeleop` is the
-interactive one.
+robot's ground truth, chooses the nearest fruit the camera shows (:func:`nearest_fruit`), stops
+the robot with a person's placement error, and answers a prompt as a person reading it would:
+it drives the base by the prompted offset and re-runs.
+:class:`~locoharv.mission.teleop.KeyboardTeleop` is the interactive one.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from locoharv.mission.locator import FruitEstimate
 from locoharv.robot.interface import Robot
 
 __all__ = [
+    "CLEAR_CONFIDENCE",
+    "PLACEMENT_ERROR_DEG",
+    "PLACEMENT_ERROR_M",
     "DriveConfig",
     "Operator",
     "Prompt",
@@ -40,12 +47,25 @@ __all__ = [
     "TargetHint",
     "UnattendedOperator",
     "drive_to_pose",
+    "nearest_fruit",
+    "nearest_fruit_hint",
     "planar_pose",
 ]
 
 logger = logging.getLogger(__name__)
 
 Localization = Callable[[], NDArray[np.float64]]
+
+# Where a person stops the robot at the stand-off, steering by eye on the camera and the LiDAR
+# map: 1-σ 5 cm per axis of the body frame and 3° of heading. An assumption (no measurement of
+# Spot teleoperation accuracy at hand), about a hand's width at a metre's stand-off; the
+# mission's NBV and workspace check are what absorb it, as on the robot.
+PLACEMENT_ERROR_M = 0.05
+PLACEMENT_ERROR_DEG = 3.0
+# A person goes for a fruit they see clearly on the camera view, not for a doubtful blob: a
+# detection at this confidence or more (the detector's own scale; the locator keeps down to
+# 0.2) [-]. A choice of the operator's behaviour, not a measured figure.
+CLEAR_CONFIDENCE = 0.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +142,13 @@ class Reaction:
 class Operator(Protocol):
     """The teleoperator (a person at a keyboard, or a script playing one)."""
 
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        """The fruit to go for among ``estimates`` (in W, from the camera's look at the tree),
+        as a hint ``standoff_m`` [m] in front of it; None: none worth going for."""
+        ...
+
     def drive_to_standoff(self, robot: Robot, target_hint: TargetHint | None) -> None:
         """Drive the base to a stand-off pose in front of ``target_hint`` (None: stay)."""
         ...
@@ -152,6 +179,35 @@ def standoff_goal(
     gx = tx + standoff_m * dx / distance
     gy = ty + standoff_m * dy / distance
     return gx, gy, math.atan2(ty - gy, tx - gx)
+
+
+def nearest_fruit(
+    estimates: Sequence[FruitEstimate], X_WB: ArrayLike, clear_confidence: float = CLEAR_CONFIDENCE
+) -> FruitEstimate | None:
+    """The fruit a person walks to: among the clearly seen ones (detector confidence at least
+    ``clear_confidence``; all of them when none is), the estimate nearest the body
+    horizontally (to 10 cm, what a person judges by eye), the lowest among near ties; None when
+    there is none."""
+    p = np.asarray(X_WB, dtype=float)[:2, 3]
+    clear = [e for e in estimates if e.confidence >= clear_confidence]
+    best, best_key = None, (math.inf, math.inf)
+    for e in clear or estimates:
+        d = float(np.linalg.norm(np.asarray(e.center_W, dtype=float)[:2] - p))
+        key = (round(d, 1), float(e.center_W[2]))
+        if key < best_key:
+            best, best_key = e, key
+    return best
+
+
+def nearest_fruit_hint(
+    robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+) -> TargetHint | None:
+    """:func:`nearest_fruit` as a :class:`TargetHint` ``standoff_m`` in front of it."""
+    fruit = nearest_fruit(estimates, robot.body_pose())
+    if fruit is None:
+        return None
+    centre = np.asarray(fruit.center_W, dtype=float)
+    return TargetHint(centre, standoff_m, f"the fruit at {np.round(centre, 2).tolist()} m")
 
 
 def _wrap(angle: float) -> float:
@@ -241,6 +297,9 @@ class ScriptedOperator:
         rng: draws the operator's execution error; None: exact.
         reposition_error_m: 1-σ error of a repositioning per axis [m] (a person eyeballing
             "0.3 m to the left").
+        placement_error_m: 1-σ error per axis of where the person stops the robot at the
+            stand-off [m], in the body frame (``PLACEMENT_ERROR_M``).
+        placement_error_rad: 1-σ error of its heading there [rad].
     """
 
     localization: Localization
@@ -248,7 +307,15 @@ class ScriptedOperator:
     max_repositions: int = 3
     rng: np.random.Generator | None = None
     reposition_error_m: float = 0.0
+    placement_error_m: float = 0.0
+    placement_error_rad: float = 0.0
     repositions: int = 0
+
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        """The nearest fruit the camera shows (:func:`nearest_fruit`)."""
+        return nearest_fruit_hint(robot, estimates, standoff_m)
 
     def drive_to_standoff(self, robot: Robot, target_hint: TargetHint | None) -> None:
         """Walk to ``target_hint.standoff_m`` in front of the target, facing it, coming from
@@ -257,6 +324,12 @@ class ScriptedOperator:
             return
         x, y, _ = planar_pose(self.localization())
         gx, gy, yaw = standoff_goal((x, y), target_hint.position_W, target_hint.standoff_m)
+        if self.rng is not None and (self.placement_error_m > 0 or self.placement_error_rad > 0):
+            # Where a person stops the robot by eye: off in its own frame, and turned.
+            ex, ey = self.rng.normal(0.0, self.placement_error_m, 2)
+            gx += math.cos(yaw) * ex - math.sin(yaw) * ey
+            gy += math.sin(yaw) * ex + math.cos(yaw) * ey
+            yaw = _wrap(yaw + float(self.rng.normal(0.0, self.placement_error_rad)))
         logger.info(
             "operator: driving to (%.2f, %.2f, %.0f°), %.2f m from %s",
             gx, gy, math.degrees(yaw), target_hint.standoff_m, target_hint.label,
@@ -291,6 +364,12 @@ class UnattendedOperator:
     """No one at the console: the robot stays where it was placed; a prompt ends the attempt."""
 
     prompts: int = 0
+
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        """The nearest fruit the camera shows (no one walks there: the robot stays)."""
+        return nearest_fruit_hint(robot, estimates, standoff_m)
 
     def drive_to_standoff(self, robot: Robot, hint: TargetHint | None) -> None:
         """Nothing to drive: the robot was placed in front of the fruit by hand."""

@@ -84,6 +84,8 @@ class SensedWorldConfig:
             jaws' half height and a voxel; the shoot or branch the stem hangs from (7-12 cm up)
             stays an obstacle.
         occupancy: the map's sensor model and unknown-space policy.
+        lidar: fuse the LiDAR's scans (False: the wrist RGB-D alone, for a robot without a
+            LiDAR driver: the hardware backend until it has one).
     """
 
     resolution_m: float = 0.02
@@ -100,6 +102,7 @@ class SensedWorldConfig:
     stem_radius_m: float = 0.03
     stem_height_m: float = 0.06
     occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    lidar: bool = True
 
     def __post_init__(self) -> None:
         positive = ("resolution_m", "half_extent_m", "depth_range_m", "lidar_range_m")
@@ -203,7 +206,7 @@ class SensedWorld:
         """Bring the map up to now: a LiDAR scan, and a depth frame unless one was fused at
         this instant."""
         now = float(self._robot.time())
-        if now > self._scan_time:
+        if self.config.lidar and now > self._scan_time:
             self.observe_scan(self._robot.lidar_scan())
         if now > self._frame_time:
             self.observe_frame(self._robot.camera_frame())

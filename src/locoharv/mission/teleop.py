@@ -24,14 +24,21 @@ import logging
 import math
 import select
 import sys
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
 import numpy as np
 
-from locoharv.mission.operator import Prompt, Reaction, TargetHint, planar_pose
+from locoharv.mission.locator import FruitEstimate
+from locoharv.mission.operator import (
+    Prompt,
+    Reaction,
+    TargetHint,
+    nearest_fruit_hint,
+    planar_pose,
+)
 from locoharv.robot.interface import Robot
 
 __all__ = ["KEY_MOTION", "KeyboardTeleop", "ScriptedKeys", "TeleopConfig", "TerminalKeys"]
@@ -112,6 +119,12 @@ class KeyboardTeleop:
             robot.wait(c.period_s)
         robot.command_base(0.0, 0.0, 0.0)
         return ended
+
+    def choose(
+        self, robot: Robot, estimates: Sequence[FruitEstimate], standoff_m: float
+    ) -> TargetHint | None:
+        """The nearest fruit the camera shows (the person drives there and may pick another)."""
+        return nearest_fruit_hint(robot, estimates, standoff_m)
 
     def drive_to_standoff(self, robot: Robot, target_hint: TargetHint | None) -> None:
         """Let the person drive to the tree; ``h`` starts the harvest."""

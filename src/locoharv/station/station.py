@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -22,8 +23,15 @@ from numpy.typing import NDArray
 
 from locoharv.errors import ConfigError, UnknownNameError
 from locoharv.mission.config import MissionConfig
+from locoharv.mission.localization import lidar_localization
 from locoharv.mission.locator import BodyFrameTargetLocator, CameraLocator, FruitLocator
-from locoharv.mission.operator import Operator, ScriptedOperator, UnattendedOperator
+from locoharv.mission.operator import (
+    PLACEMENT_ERROR_DEG,
+    PLACEMENT_ERROR_M,
+    Operator,
+    ScriptedOperator,
+    UnattendedOperator,
+)
 from locoharv.mission.sensed_world import SensedWorld, SensedWorldConfig
 from locoharv.mission.state_machine import Mission
 from locoharv.mission.states import HarvestPlanner
@@ -39,13 +47,8 @@ from locoharv.robot.interface import Robot
 from locoharv.robot.model import robot_spec
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.simulator import Simulator
-from locoharv.station.twin import (
-    FruitAssociator,
-    MocapLocator,
-    OracleDetector,
-    TwinWorld,
-    lidar_localization,
-)
+from locoharv.station.firewall import RobotPort
+from locoharv.station.twin import FruitAssociator, MocapLocator, OracleDetector, TwinWorld
 
 __all__ = [
     "PERCEPTION_CHOICES",
@@ -56,6 +59,7 @@ __all__ = [
     "StationConfig",
     "TwinBackend",
     "build_station",
+    "default_world",
     "detector_identity",
     "load_detector",
 ]
@@ -66,7 +70,8 @@ logger = logging.getLogger(__name__)
 # position given by hand (hardware bring-up).
 PERCEPTION_CHOICES = ("mocap", "camera", "target")
 # twin: the planner sees the twin's state (every body where the simulator has it); sensed: the
-# robot's own model in an occupancy map fused from its camera and LiDAR (mission.sensed_world).
+# robot's own model in an occupancy map fused from its camera and LiDAR (mission.sensed_world),
+# behind the truth firewall (station.firewall). None: sensed for camera perception, else twin.
 WORLD_CHOICES = ("twin", "sensed")
 # The detector "model" that is the twin's true instance masks (OracleDetector): asked for by
 # this name only, never a fallback, and recorded as such.
@@ -84,12 +89,17 @@ class StationConfig:
         detector_model: ONNX model for ``camera``; None: the shipped one; :data:`TRUTH_MASKS`:
             the twin's true masks (twin only).
         reposition_error_m: the scripted operator's 1-σ repositioning error per axis [m].
+        placement_error_m, placement_error_deg: the scripted operator's 1-σ error of where it
+            stops the robot at the stand-off, per axis [m] and in heading [deg]
+            (``mission.operator.PLACEMENT_ERROR_M``: an assumption).
         target_B: the fruit in the body frame at the start for ``target`` [m].
         operator: ``scripted`` (walks to the stand-off pose on the LiDAR localisation) or
             ``unattended`` (stays where placed; a prompt ends the attempt).
         world: the planning world (:data:`WORLD_CHOICES`): ``twin`` (the twin's state; on the
             hardware the robot alone) or ``sensed`` (the robot's own model and the occupancy
-            map from its sensors; nothing of the twin's world reaches the planner).
+            map from its sensors; the operator, mission, planner and perception get the robot
+            through a :class:`~locoharv.station.firewall.RobotPort` and nothing of the twin);
+            None: ``sensed`` for ``camera`` perception, ``twin`` otherwise.
         sensed_world: the sensed world's map, self-filter and carving settings.
     """
 
@@ -98,18 +108,28 @@ class StationConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     detector_model: str | None = None
     reposition_error_m: float = 0.02
+    placement_error_m: float = PLACEMENT_ERROR_M
+    placement_error_deg: float = PLACEMENT_ERROR_DEG
     target_B: tuple[float, float, float] | None = None
     operator: Literal["scripted", "unattended"] = "scripted"
-    world: Literal["twin", "sensed"] = "twin"
+    world: Literal["twin", "sensed"] | None = None
     sensed_world: SensedWorldConfig = field(default_factory=SensedWorldConfig)
 
     def __post_init__(self) -> None:
         if self.perception not in PERCEPTION_CHOICES:
             raise UnknownNameError("perception", self.perception, PERCEPTION_CHOICES)
+        if self.world is None:
+            object.__setattr__(self, "world", default_world(self.perception))
         if self.world not in WORLD_CHOICES:
-            raise UnknownNameError("world", self.world, WORLD_CHOICES)
+            raise UnknownNameError("world", str(self.world), WORLD_CHOICES)
         if (self.perception == "target") != (self.target_B is not None):
             raise ConfigError("perception 'target' needs target_B, and only it takes one")
+
+
+def default_world(perception: str) -> Literal["twin", "sensed"]:
+    """The planning world a station gets unless told: ``sensed`` for camera perception (the
+    robot knows what it senses), ``twin`` for the lab's motion capture and a given target."""
+    return "sensed" if perception == "camera" else "twin"
 
 
 @dataclass
@@ -119,16 +139,15 @@ class TwinBackend:
     Attributes:
         sim: the simulator.
         robot: the robot over it (``SimRobot``).
-        mocap_seed, operator_seed, odometry_seed: seeds of the motion capture's noise and
-            calibration error, the scripted operator and the LiDAR odometry's leg-odometry
-            prior (the robot's own reported odometry draws its drift from ``robot``).
+        mocap_seed, operator_seed: seeds of the motion capture's noise and calibration error
+            and of the scripted operator (the robot's reported odometry draws its drift from
+            ``robot``).
     """
 
     sim: Simulator
     robot: SimRobot
     mocap_seed: np.random.SeedSequence | int
     operator_seed: np.random.SeedSequence | int
-    odometry_seed: np.random.SeedSequence | int
 
     def __post_init__(self) -> None:
         # Estimates are in the robot's odometry frame; the twin's fruit are in its world.
@@ -147,11 +166,10 @@ class TwinBackend:
         """The lab's motion capture on every fruit, registered to the robot's odometry frame."""
         return MocapLocator(self.sim, np.random.default_rng(self.mocap_seed), self.robot)
 
-    def localization(self) -> Callable[[], NDArray[np.float64]]:
-        """The base pose from LiDAR odometry, the map frame at the start pose."""
-        return lidar_localization(
-            self.robot, self.sim.body_pose("body"), np.random.default_rng(self.odometry_seed)
-        )
+    def localization(self, robot: Robot) -> Callable[[], NDArray[np.float64]]:
+        """The base pose from LiDAR odometry over ``robot`` (the station's view of it), Spot's
+        odometry as the prior, the map frame at the first call's pose."""
+        return lidar_localization(robot)
 
     def operator_rng(self) -> np.random.Generator:
         """The scripted operator's generator."""
@@ -177,9 +195,9 @@ class HardwareBackend:
     def mocap_locator(self) -> FruitLocator:
         raise ConfigError("perception 'mocap' needs the twin's motion capture; use camera")
 
-    def localization(self) -> Callable[[], NDArray[np.float64]]:
-        """Spot's own odometry."""
-        return lambda: np.asarray(self.robot.body_pose(), dtype=float)
+    def localization(self, robot: Robot) -> Callable[[], NDArray[np.float64]]:
+        """Spot's own odometry (no LiDAR driver yet)."""
+        return lambda: np.asarray(robot.body_pose(), dtype=float)
 
     def operator_rng(self) -> np.random.Generator:
         return np.random.default_rng(0)
@@ -190,7 +208,8 @@ class Station:
     """A robot ready to harvest: its parts and the mission over them.
 
     Attributes:
-        robot: the backend's robot.
+        robot: the robot the parts were given (behind the firewall a
+            :class:`~locoharv.station.firewall.RobotPort` over the backend's).
         planner: the planner the mission asks (possibly wrapped).
         world: the mission's world model.
         locator: where the fruit are (possibly wrapped).
@@ -275,6 +294,10 @@ def build_station(
             world for the ``sensed`` world.
     """
     log: list[dict[str, Any]] = []
+    # Behind the firewall the station's parts get the robot through a port, nothing more.
+    robot: Robot = backend.robot
+    if config.world == "sensed":
+        robot = RobotPort(robot, true_masks=config.detector_model == TRUTH_MASKS)
     locator: FruitLocator
     if config.perception == "mocap":
         locator = backend.mocap_locator()
@@ -283,7 +306,7 @@ def build_station(
     else:
         assert config.target_B is not None
         locator = BodyFrameTargetLocator(config.target_B)
-    world, planning_model, locator = _world_model(config, backend, planner, locator)
+    world, planning_model, locator = _world_model(config, backend, robot, planner, locator)
     if wrap_locator is not None:
         locator = wrap_locator(locator)
     if operator is None:
@@ -291,19 +314,22 @@ def build_station(
             operator = UnattendedOperator()
         else:
             operator = ScriptedOperator(
-                backend.localization(),
+                backend.localization(robot),
                 rng=backend.operator_rng(),
                 reposition_error_m=config.reposition_error_m,
+                placement_error_m=config.placement_error_m,
+                placement_error_rad=math.radians(config.placement_error_deg),
             )
     tri = planner if planner is not None else TriManualPlanner(planning_model, config.planner)
     mission_planner: HarvestPlanner = wrap_planner(tri) if wrap_planner is not None else tri
-    mission = Mission(backend.robot, mission_planner, locator, operator, config.mission, world)
-    return Station(backend.robot, mission_planner, world, locator, operator, mission, log)
+    mission = Mission(robot, mission_planner, locator, operator, config.mission, world)
+    return Station(robot, mission_planner, world, locator, operator, mission, log)
 
 
 def _world_model(
     config: StationConfig,
     backend: TwinBackend | HardwareBackend,
+    robot: Robot,
     planner: TriManualPlanner | None,
     locator: FruitLocator,
 ) -> tuple[WorldModel, mujoco.MjModel, FruitLocator]:
@@ -322,5 +348,9 @@ def _world_model(
                 f"holds {len(extra)} other bodies (e.g. {extra[0]!r}); pass none, or one over "
                 "robot_spec().compile()"
             )
-    world = SensedWorld(backend.robot, model, config.sensed_world)
+    sensed = config.sensed_world
+    if isinstance(backend, HardwareBackend) and sensed.lidar:
+        # No LiDAR driver on the hardware yet: the map is the wrist RGB-D's alone.
+        sensed = replace(sensed, lidar=False)
+    world = SensedWorld(robot, model, sensed)
     return world, model, world.watch(locator)

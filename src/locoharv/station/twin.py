@@ -10,27 +10,24 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from locoharv.mapping.odometry import LidarOdometry
+from locoharv.mission.aim import survey_pose
 from locoharv.mission.locator import FruitEstimate
 from locoharv.mission.operator import standoff_goal
 from locoharv.mission.world import measured_scene
 from locoharv.perception.detector import Detections
 from locoharv.planning.planner import TriManualPlanner
 from locoharv.planning.scene import FruitBodies, PlanningScene
-from locoharv.robot.arms import arm_chain
 from locoharv.robot.interface import Robot
 from locoharv.robot.transforms import inverse, matrix_from_quat, rotation_angle
-from locoharv.sim.backend import SimRobot
 from locoharv.sim.base import base_qpos_address
 from locoharv.sim.fruit import FruitHandle, fruit_center_and_axis
-from locoharv.sim.leg_odometry import LegOdometry
 from locoharv.sim.mocap import MocapConfig, MotionCapture, calibration_error
 from locoharv.sim.simulator import Simulator
 from locoharv.sim.world import World
@@ -43,18 +40,11 @@ __all__ = [
     "TwinWorld",
     "choose_target",
     "fruit_bodies",
-    "lidar_localization",
-    "survey_pose",
     "survey_spot_arm",
 ]
 
 logger = logging.getLogger(__name__)
 
-# The survey view: the camera about 0.5 m from the fruit (the D435i needs more than 0.28 m,
-# REFERENCE.md; the fruit then fills a good part of the image) [m], and the wrist pitch kept
-# clear of the forearm (it hits the wrist roll link beyond about 100°) [rad].
-SURVEY_DISTANCE_M = 0.5
-SURVEY_MAX_WRIST_RAD = math.radians(70.0)
 # Smallest instance the oracle reports, and evaluation counts, as a fruit [px].
 MIN_INSTANCE_PX = 30
 
@@ -150,33 +140,6 @@ def choose_target(world: World, sim: Simulator) -> int:
     return best
 
 
-def survey_pose(
-    fruit_B: NDArray[np.float64], is_valid: Callable[[NDArray[np.float64]], bool] | None = None
-) -> NDArray[np.float64]:
-    """Spot arm joints that point the wrist camera at ``fruit_B`` (in B, [m]), as an operator
-    aims the camera before the framework starts: over a grid of shoulder and elbow pitches,
-    the hand pitched at the fruit, the first valid pose (``is_valid``, e.g. the collision
-    checker) whose hand is ``SURVEY_DISTANCE_M`` from the fruit and whose wrist stays within
-    ``SURVEY_MAX_WRIST_RAD``; the most distant feasible one otherwise."""
-    chain = arm_chain("spot_arm")
-    best: tuple[float, NDArray[np.float64]] | None = None
-    for sh1 in np.radians(np.arange(-130.0, -50.0, 10.0)):
-        for el0 in np.radians(np.arange(60.0, 160.0, 10.0)):
-            q = np.array([0.0, sh1, el0, 0.0, -(sh1 + el0), 0.0])
-            hand = chain.fk(q)[:3, 3]
-            delta = np.asarray(fruit_B, dtype=float) - hand
-            q[4] -= math.atan2(float(delta[2]), float(np.hypot(delta[0], delta[1])))
-            if abs(q[4]) > SURVEY_MAX_WRIST_RAD:
-                continue
-            distance = float(np.linalg.norm(delta))
-            score = abs(distance - SURVEY_DISTANCE_M)
-            if (best is None or score < best[0]) and (is_valid is None or is_valid(q)):
-                best = (score, q)
-    if best is None:
-        raise ValueError(f"no survey pose sees a fruit at {np.round(fruit_B, 2).tolist()} m in B")
-    return best[1]
-
-
 def survey_spot_arm(
     sim: Simulator,
     planner: TriManualPlanner,
@@ -213,8 +176,13 @@ class FruitAssociator:
 
     It remembers the fruit each estimate was matched to when the mission used it
     (:meth:`matched`): the truth of a trial must judge the fruit the arms went for, and after
-    the harvest that fruit is in the cage while a neighbour may hang where it hung.
+    the harvest that fruit is in the cage while a neighbour may hang where it hung. A world
+    model that never asks (the sensed world) leaves that to :meth:`nearest` at the estimate's
+    own time, from the fruit centres it records every ``HISTORY_PERIOD_S`` (:meth:`record`).
     """
+
+    HISTORY_PERIOD_S = 0.1
+    HISTORY_LENGTH = 6000  # 10 min at 10 Hz: a trial fits, a console session keeps the last
 
     def __init__(
         self,
@@ -226,21 +194,45 @@ class FruitAssociator:
         self._sim = sim
         self._to_world = to_world
         self._matched: dict[tuple[float, ...], int] = {}
+        self._history: deque[tuple[float, NDArray[np.float64]]] = deque(maxlen=self.HISTORY_LENGTH)
 
-    def nearest(self, center_W: ArrayLike, within_m: float = 0.15) -> FruitHandle | None:
-        """The fruit whose centre is nearest ``center_W`` now, within ``within_m`` (else
-        None). ``center_W`` is in the robot's frame; ``to_world`` (if given) maps it into the
-        twin's world (the robot's odometry drift undone)."""
+    def record(self) -> None:
+        """Record every fruit's centre from now on, every ``HISTORY_PERIOD_S`` of sim time."""
+        self._snapshot()
+        self._sim.add_observer(self._snapshot, self.HISTORY_PERIOD_S)
+
+    def _snapshot(self) -> None:
+        self._history.append((float(self._sim.time), self._centres_now()))
+
+    def _centres_now(self) -> NDArray[np.float64]:
+        data = self._sim.data
+        return np.array([fruit_center_and_axis(data, h)[0] for h in self._world.fruits])
+
+    def _centres_at(self, time: float | None) -> NDArray[np.float64]:
+        """The centres at the last record at or before ``time`` (None, or nothing recorded
+        then: now)."""
+        if time is not None:
+            for t, centres in reversed(self._history):
+                if t <= time + 1e-9:
+                    return centres
+        return self._centres_now()
+
+    def nearest(
+        self, center_W: ArrayLike, within_m: float = 0.15, time: float | None = None
+    ) -> FruitHandle | None:
+        """The fruit whose centre was nearest ``center_W`` at ``time`` (None: now; from the
+        record, :meth:`record`), within ``within_m`` (else None). ``center_W`` is in the
+        robot's frame; ``to_world`` (if given) maps it into the twin's world (the robot's
+        odometry drift undone)."""
         point = np.asarray(center_W, dtype=float)
         if self._to_world is not None:
             point = self._to_world(point)
-        best, best_d = None, within_m
-        for handle in self._world.fruits:
-            c, _ = fruit_center_and_axis(self._sim.data, handle)
-            d = float(np.linalg.norm(c - point))
-            if d < best_d:
-                best, best_d = handle, d
-        return best
+        centres = self._centres_at(time)
+        if not len(centres):
+            return None
+        d = np.linalg.norm(centres - point, axis=1)
+        i = int(np.argmin(d))
+        return self._world.fruits[i] if float(d[i]) < within_m else None
 
     def __call__(self, center_W: NDArray[np.float64]) -> FruitBodies | None:
         best = self.nearest(center_W)
@@ -293,32 +285,6 @@ class TwinWorld:
             world_qpos=self._sim.data.qpos,
             fruit=bodies if bodies is not None else FruitBodies(),
         )
-
-
-def lidar_localization(
-    robot: SimRobot, X_map_body0: NDArray[np.float64], rng: np.random.Generator
-) -> Any:
-    """Base pose from KISS-ICP over the robot's LiDAR, the map frame at the start pose, with
-    the twin's drifting leg odometry as the motion prior."""
-    odometry = LidarOdometry(X_map_body0=X_map_body0)
-    base = robot.sim.world.scene.robot
-    legs = LegOdometry(
-        robot.sim.body_pose("body"),
-        base.odometry_drift_fraction,
-        base.odometry_yaw_drift_deg_per_m,
-        rng,
-    )
-    last = {"time": -math.inf}
-
-    def localization() -> NDArray[np.float64]:
-        now = robot.time()
-        if now > last["time"]:
-            scan = robot.lidar_scan()
-            odometry.update(scan.points, scan.time, legs.update(robot.sim.body_pose("body")))
-            last["time"] = now
-        return odometry.X_map_body
-
-    return localization
 
 
 class OracleDetector:

@@ -1,5 +1,6 @@
-"""SURVEY: the wrist camera looks at the canopy (``survey_spot_arm_q``, a planned move), the
-locator lists the visible fruit, and they are ordered into the targets."""
+"""SURVEY: the wrist camera looks at the canopy (``survey_spot_arm_q``, or aimed at the fruit
+the operator chose: a planned move), the locator lists the visible fruit, and they are ordered
+into the targets."""
 
 from __future__ import annotations
 
@@ -7,12 +8,24 @@ import numpy as np
 
 from locoharv.mission.locator import FruitEstimate
 from locoharv.mission.outcomes import Outcome
+from locoharv.mission.states.approach import aim
 from locoharv.mission.states.context import MissionContext
 from locoharv.mission.states.table import MissionState, Transition
 
 
 def order(ctx: MissionContext, estimates: list[FruitEstimate]) -> list[FruitEstimate]:
-    """``estimates`` in harvest order (``MissionConfig.order``)."""
+    """``estimates`` in harvest order: the fruit the operator chose first (the estimate within
+    ``match_radius_m`` of the approach's hint), then by ``MissionConfig.order``."""
+    ranked = _order(ctx, estimates)
+    hint = ctx.hint
+    if hint is not None:
+        chosen = ctx.match(ranked, np.asarray(hint.position_W, dtype=float))
+        if chosen is not None:
+            ranked = [chosen] + [e for e in ranked if e is not chosen]
+    return ranked
+
+
+def _order(ctx: MissionContext, estimates: list[FruitEstimate]) -> list[FruitEstimate]:
     key = ctx.config.order
     if key == "confidence":
         return sorted(estimates, key=lambda e: -e.confidence)
@@ -25,9 +38,13 @@ def order(ctx: MissionContext, estimates: list[FruitEstimate]) -> list[FruitEsti
 def run(ctx: MissionContext) -> Transition:
     """Survey; the first target's first attempt (NBV), or DONE when nothing is visible."""
     c = ctx.config
-    if c.survey_spot_arm_q is not None and ctx.move(
-        "spot_arm", c.survey_spot_arm_q, "survey", sag=False
-    ):
+    if c.survey_spot_arm_q is not None:
+        aimed = ctx.move("spot_arm", c.survey_spot_arm_q, "survey", sag=False)
+    elif ctx.hint is not None:
+        aimed = aim(ctx, ctx.hint.position_W, "survey")
+    else:
+        aimed = False
+    if aimed:
         ctx.robot.wait(c.settle_s)
         ctx.emit("survey_pose", "wrist camera pointed at the canopy")
     targets = order(ctx, ctx.locate())[: c.max_fruits]

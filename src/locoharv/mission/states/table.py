@@ -44,6 +44,7 @@ S = MissionState
 # Each allowed transition, with what takes it (the diagram's edge labels).
 REASONS: Mapping[tuple[MissionState, MissionState], str] = {
     (S.APPROACH, S.SURVEY): "at the stand-off",
+    (S.APPROACH, S.DONE): "no fruit in view",
     (S.SURVEY, S.NBV): "targets seen",
     (S.SURVEY, S.DONE): "nothing visible",
     (S.NBV, S.PERCEIVE): "at the view",
