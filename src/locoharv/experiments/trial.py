@@ -277,7 +277,6 @@ def run_trial(
     backend = TwinBackend(sim, robot, mocap_seq, operator_seq)
     backend.associate.record()  # the scorer finds the fruit where it hung when estimated
     mission_config = replace(config.mission, attempts_per_fruit=config.attempts, max_fruits=1)
-    setup_log: list[dict[str, Any]] = []
     if scene.approach == "walk":
         # No target is given: the operator looks, chooses and walks (mission APPROACH).
         mission_config = replace(
@@ -335,7 +334,7 @@ def run_trial(
     lenient = lenient_outcome(mission_outcome, sim.events, chosen, within, twisted)
     success = outcome is Outcome.SUCCESS
     cycle = record.cycle_time_s if (record is not None and success) else None
-    log = setup_log + station.log + result.log
+    log = station.log + result.log
     log.append(
         {
             "time": round(sim.time, 4),

@@ -23,6 +23,7 @@ from locoharv.mission.operator import TargetHint
 from locoharv.mission.outcomes import Outcome
 from locoharv.mission.states.context import MissionContext
 from locoharv.mission.states.table import MissionState, Transition
+from locoharv.robot.transforms import rot_z
 
 # Candidate look poses tried, best first, before the operator gives up aiming [-].
 AIM_TRIES = 4
@@ -78,10 +79,7 @@ def _pan(ctx: MissionContext, ahead_W: np.ndarray | None = None) -> list[FruitEs
         p_B = X_WB[:3, :3].T @ (np.asarray(ahead_W, dtype=float) - X_WB[:3, 3])
     for yaw_deg in c.look_yaws_deg:
         # The look point turned about the body's vertical: ahead first, then to the sides.
-        yaw = math.radians(yaw_deg)
-        R = np.array([[math.cos(yaw), -math.sin(yaw), 0.0], [math.sin(yaw), math.cos(yaw), 0.0],
-                      [0.0, 0.0, 1.0]])  # fmt: skip
-        point_W = X_WB[:3, :3] @ (R @ p_B) + X_WB[:3, 3]
+        point_W = X_WB[:3, :3] @ (rot_z(math.radians(yaw_deg)) @ p_B) + X_WB[:3, 3]
         if not aim(ctx, point_W, "look"):
             ctx.emit("look", f"no clear pose to aim the camera {yaw_deg:+.0f}° off ahead")
             continue
