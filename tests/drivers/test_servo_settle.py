@@ -93,3 +93,53 @@ def test_a_joint_still_closing_on_its_goal_is_waited_for() -> None:
     report, _ = _follow(_Servos(sag=2 * SETTLE_TOLERANCE_RAD, creep=creep))
     assert report.max_tracking_error_rad < SETTLE_TOLERANCE_RAD
     assert report.completed
+
+
+class _TwoArms(_Servos):
+    """Both small arms at their setpoints, every command logged with its time."""
+
+    def __init__(self) -> None:
+        super().__init__(sag=0.0)
+        self.goals = {"left_arm": np.zeros(4), "right_arm": np.zeros(3)}
+        self.commands: list[tuple[str, float]] = []
+
+    def command_arm(self, arm: str, q: Any, move_time_s: float) -> None:
+        self.goals[arm] = np.asarray(q, dtype=float).copy()
+        self.commands.append((arm, time.monotonic()))
+
+    def read_arm(self, arm: str) -> np.ndarray:
+        return self.goals[arm].copy()
+
+
+def test_both_small_arms_stream_in_one_loop() -> None:
+    servos = _TwoArms()
+    robot = HardwareRobot(_Spot(), servos, lidar=None)  # type: ignore[arg-type]
+    try:
+        moves = {
+            arm: time_parameterize(
+                [np.zeros(n), np.full(n, 0.3 if arm == "left_arm" else 0.6)],
+                [2.0] * n,
+                [20.0] * n,
+                joint_names=arm_joints(arm),
+            )
+            for arm, n in (("left_arm", 4), ("right_arm", 3))
+        }
+        t0 = time.monotonic()
+        reports = robot.follow_arms(moves)
+        elapsed = time.monotonic() - t0
+        longest = max(m.duration for m in moves.values())
+        assert elapsed < longest + 0.3 < sum(m.duration for m in moves.values()) + 0.3
+        assert all(r.completed for r in reports.values())
+        # Within each period both arms got their setpoint, left then right, while both move.
+        first = [arm for arm, _ in servos.commands[:4]]
+        assert first == ["left_arm", "right_arm", "left_arm", "right_arm"]
+        for arm, move in moves.items():
+            np.testing.assert_allclose(servos.goals[arm], move.positions[-1])
+        try:
+            robot.follow_arms({"spot_arm": moves["left_arm"], "left_arm": moves["left_arm"]})
+        except ValueError as exc:
+            assert "Spot arm alone" in str(exc)
+        else:
+            raise AssertionError("the Spot arm with a small arm was not refused")
+    finally:
+        robot.stop_sampler()

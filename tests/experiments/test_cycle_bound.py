@@ -253,7 +253,24 @@ def test_step_timing_to_dict_rounds() -> None:
         "bound_s": 0.4202,
         "executed_s": 0.8,
         "start_time_s": 13.0,
+        "with_previous": False,
     }
+
+
+def test_motions_that_may_run_together_count_as_the_slower() -> None:
+    rows = [
+        StepTiming("unfold_left", "left_arm", 0.8, 0.4),
+        StepTiming("unfold_right", "right_arm", 0.7, 0.5, with_previous=True),
+        StepTiming("pinch", "pincher", 0.8, 0.42),
+        StepTiming("fold_left", "left_arm", 0.9, 0.6),
+        StepTiming("fold_right", "right_arm", 1.6, 0.3, with_previous=True),
+    ]
+    assert cycle_bound(rows) == pytest.approx(0.5 + 0.42 + 0.6)
+    # The log's flag reaches the row.
+    entry = _step("fold_right", "right_arm", 0.0, 1.0, 1.0, path_rad=[[0.0] * 3, [0.5] * 3])
+    entry["with_previous"] = True
+    (row,) = step_timings([entry], 0.0, 2.0)
+    assert row.with_previous
 
 
 # ---------------------------------------------------------------------- the run's summary
@@ -346,14 +363,25 @@ def test_a_lab_trial_cannot_beat_its_bound() -> None:
     assert result.cycle_bound_s is not None and result.cycle_bound_s > 0.0
     assert result.cycle_over_bound is not None and result.cycle_over_bound > 1.0
     assert result.cycle_time_s is not None
-    assert result.cycle_bound_s == pytest.approx(sum(t["bound_s"] for t in result.timing), 1e-3)
+    rows = [StepTiming(**t) for t in result.timing]
+    assert result.cycle_bound_s == pytest.approx(cycle_bound(rows), 1e-3)
+    assert cycle_bound(rows) < sum(r.bound_s for r in rows)  # the unfold and fold overlap
     for t in result.timing:
         # Each motion took at least its bound (the log's 0.1 ms rounding aside), and the plan
         # asked for no less.
         assert t["executed_s"] >= t["bound_s"] - 1e-3, t
         assert t["planned_s"] >= t["bound_s"] - 1e-3, t
-    # The steps ran one after the other, inside the cycle.
+    # The steps ran in order, the paired ones together (the default schedule), inside the
+    # cycle.
     starts = [t["start_time_s"] for t in result.timing]
     assert starts == sorted(starts)
-    assert sum(t["executed_s"] for t in result.timing) <= result.cycle_time_s + 1e-3
+    groups: list[float] = []
+    for previous, row in zip([None, *rows], rows, strict=False):
+        if row.with_previous:
+            assert previous is not None and row.start_time_s == previous.start_time_s, row
+            groups[-1] = max(groups[-1], row.executed_s or 0.0)
+        else:
+            groups.append(row.executed_s or 0.0)
+    assert any(r.with_previous for r in rows)
+    assert sum(groups) <= result.cycle_time_s + 1e-3
     assert result.cpu_time_s is not None and result.cpu_time_s > 0.0

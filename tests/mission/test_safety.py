@@ -281,3 +281,29 @@ def test_limits_come_from_the_robot_constants() -> None:
     assert set(limits.arms) == {"spot_arm", "left_arm", "right_arm"}
     assert limits.arm("right_arm").lower == dac.RIGHT_ARM.lower
     assert limits.arm("spot_arm").velocity == (10.0,) * 6
+
+
+def test_arms_streamed_together_are_each_checked_and_sent_at_once() -> None:
+    robot = FakeRobot()
+    sent: list[dict[str, JointTrajectory]] = []
+    robot.follow_arms = lambda trajectories, rate_hz=10.0: (  # type: ignore[attr-defined]
+        sent.append(dict(trajectories))
+        or {a: ExecutionReport(True, 1, t.duration, 0.0) for a, t in trajectories.items()}
+    )
+    safe = _safe(robot)
+    over = _traj([[0.0, 0.0, 0.0, 0.0], [3.9, 1.9, -2.4, 0.5]])  # beyond the left arm's limits
+    right = time_parameterize(
+        np.array([[0.0, 0.0, 0.0], [0.2, 0.1, -0.1]]), 2.0, 20.0,
+        joint_names=dac.RIGHT_ARM.joint_names,
+    )  # fmt: skip
+    reports = safe.follow_arms({"left_arm": over, "right_arm": right})
+    assert set(reports) == {"left_arm", "right_arm"}
+    ((streams),) = sent
+    np.testing.assert_allclose(streams["left_arm"].positions[-1], [3.4, 1.6, -2.0, 0.5])
+    np.testing.assert_array_equal(streams["right_arm"].positions, right.sample(10.0).positions)
+    with pytest.raises(UnknownNameError):
+        safe.follow_arms({"tail": right})
+    # Dry run: both logged, nothing sent, the longer one's time passes.
+    dry = _safe(FakeRobot(), dry_run=True)
+    dry_reports = dry.follow_arms({"left_arm": over, "right_arm": right})
+    assert all(r.reason == "dry run" for r in dry_reports.values())

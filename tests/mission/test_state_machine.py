@@ -116,6 +116,17 @@ class FakeRobot:
         done = arm != self.blocked_arm
         return ExecutionReport(done, 1, trajectory.duration, 0.0, "" if done else "blocked")
 
+    def follow_arms(
+        self, trajectories: dict[str, JointTrajectory], rate_hz: float = 10.0
+    ) -> dict[str, ExecutionReport]:
+        t0 = self.t
+        reports = {}
+        for arm, trajectory in trajectories.items():
+            self.t = t0
+            reports[arm] = self.follow(arm, trajectory, rate_hz)
+        self.t = t0 + max(t.duration for t in trajectories.values())
+        return reports
+
     def command_end_effector(self, name: str, value: float, duration_s: float) -> None:
         if name == "pincher" and value > self.ee["pincher"]:
             self.stem_in_jaws = self.pinches.pop(0) if self.pinches else True
@@ -591,22 +602,26 @@ def test_blocked_arm_is_a_collision_abort() -> None:
     assert "unfold_left" in result.attempts[0].reason
 
 
-def test_a_tool_stopped_centimetres_short_of_its_target_is_a_collision_abort() -> None:
+@pytest.mark.parametrize("schedule", ["overlap", "sequential"])
+def test_a_tool_stopped_centimetres_short_of_its_target_is_a_collision_abort(
+    schedule: str,
+) -> None:
     """0.1 rad short on right_j2 is within the joint tolerance (0.15 rad) but leaves the cage
     about 3 cm from its target: the cage would close on nothing. Short of other targets (the
-    extended pose, the start below the fruit) the sequence goes on."""
+    extended pose; on the sequential schedule the start below the fruit, which the overlap
+    schedule passes through without stopping) the sequence goes on."""
     robot = FakeRobot()
     robot.short_rad["right_arm"] = 0.1
     world = FakeWorld(robot, [ideal_fruit_W(robot.body_pose())])
-    mission, _ = _mission(robot, world)
+    mission, _ = _mission(robot, world, schedule=schedule)
     result = mission.run()
     assert result.outcomes == [Outcome.COLLISION_ABORT]
     reason = result.attempts[0].reason
     assert reason.startswith("right_encircle: right_arm's tool stopped") and "mm short" in reason
     steps = [e["message"] for e in result.log if e["event"] == "step"]
-    assert {"pinch phase: unfold_right done", "harvest phase: right_pre_encircle done"} <= set(
-        steps
-    )
+    assert "pinch phase: unfold_right done" in steps
+    if schedule == "sequential":
+        assert "harvest phase: right_pre_encircle done" in steps
 
 
 def test_fruit_that_stays_on_its_stem_is_a_detach_failure() -> None:

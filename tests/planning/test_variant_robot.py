@@ -91,7 +91,12 @@ def test_the_default_spec_plans_todays_harvest(default_plan) -> None:
     np.testing.assert_allclose(q_view, before["view"], atol=1e-9, rtol=0)
     for name in ("left_to_peduncle", "right_encircle"):
         np.testing.assert_allclose(_ends(plan)[name], before[name], atol=1e-9, rtol=0)
-    assert plan.duration_s == pytest.approx(10.293995945306925, abs=1e-9)
+    # The steps' sum as recorded; the sequence now overlaps the arms' unfold and fold.
+    serial = sum(s.duration_s for s in plan.steps)
+    assert serial == pytest.approx(10.293995945306925, abs=1e-9)
+    paired = ["unfold_right", "right_retract", "fold_right"]
+    assert [s.step.name for s in plan.steps if s.with_previous] == paired
+    assert plan.duration_s < serial - 1.0
     np.testing.assert_allclose(fruit.center_M, LOCOHARV3.ideal_fruit_in_mount_m, atol=1e-9)
 
 

@@ -33,6 +33,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -41,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from locoharv.config import load_yaml
+from locoharv.drivers.lidar_link import LatestScan, LidarLinkConfig
 from locoharv.drivers.lx16a_bus import (
     COMMAND_PERIOD_S,
     END_EFFECTOR_RANGES_RAD,
@@ -82,25 +84,6 @@ BASE_RENEW_S = 0.2
 # LiDAR revolution at its capture time [Hz] (an assumption, not a Spot figure: at the stand-off
 # walk's 0.5 m/s, linear interpolation between 50 ms samples is off by well under a voxel).
 STATE_SAMPLE_HZ = 20.0
-
-
-@dataclass(frozen=True)
-class LidarLinkConfig:
-    """Where the LiDAR's data packets arrive.
-
-    Attributes:
-        host: the address to receive on (``0.0.0.0``: any; the emulator sends to loopback).
-        port: the UDP data port (2368: Velodyne's factory setting, HDL-32E manual).
-        timeout_s: no complete revolution for this long is an error [s].
-        host_time: the sensor's clock is the computer's wall clock (synchronised by GPS/PPS or
-            PTP, as the HDL-32E's time past the hour can be; the SITL rig's is): a revolution
-            is stamped with its capture time from its packets. False: with its arrival time.
-    """
-
-    host: str = "127.0.0.1"
-    port: int = 2368
-    timeout_s: float = 2.0
-    host_time: bool = False
 
 
 @dataclass(frozen=True)
@@ -156,103 +139,6 @@ def load_robot_config(path: str | Path) -> RobotConfig:
     spot = replace(config.spot, ca_cert=resolve(config.spot.ca_cert))
     realsense = replace(config.realsense, recording=resolve(config.realsense.recording))
     return replace(config, servos=servos, spot=spot, realsense=realsense)
-
-
-class LatestScan:
-    """The LiDAR driver read on a thread of its own, keeping the latest revolution: a sensor
-    spins whether or not anyone asks, and a caller wants the newest scan, not the oldest one
-    queued in the socket.
-
-    Args:
-        config: where the packets arrive.
-    """
-
-    def __init__(self, config: LidarLinkConfig) -> None:
-        self.config = config
-        self._scan: Any = None
-        self._error: Exception | None = None
-        self._new = threading.Condition()
-        self._closed = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._driver: Any = None
-
-    def start(self) -> LatestScan:
-        """Open the driver and wait for the first revolution.
-
-        Raises:
-            LocoHarvError: no revolution within ``config.timeout_s``.
-        """
-        from locoharv.drivers.velodyne import VelodyneLidar
-
-        c = self.config
-        self._driver = VelodyneLidar(host=c.host, port=c.port, timeout_s=c.timeout_s)
-        self._thread = threading.Thread(target=self._run, name="lidar", daemon=True)
-        self._thread.start()
-        try:
-            self.latest()
-        except Exception:
-            self.close()  # the port is free again for the next attempt
-            raise
-        return self
-
-    def _run(self) -> None:
-        while not self._closed.is_set():
-            try:
-                scan = self._driver.scan()
-                scan = replace(scan, time=self._capture_time(float(scan.time)))
-                error = None
-            except Exception as exc:  # reported to the reader
-                scan, error = None, exc
-            with self._new:
-                if scan is not None:
-                    self._scan = scan
-                self._error = error
-                self._new.notify_all()
-
-    def _capture_time(self, past_hour_s: float) -> float:
-        """A revolution's time on the monotonic clock [s]: from its packets' time past the hour
-        (``host_time``), else its arrival."""
-        now_mono = time.monotonic()
-        if not self.config.host_time:
-            return now_mono
-        now_wall = time.time()
-        hour = math.floor(now_wall / 3600.0) * 3600.0
-        wall = hour + math.fmod(past_hour_s, 3600.0)
-        if wall > now_wall + 1.0:  # stamped in the last hour, read in this one
-            wall -= 3600.0
-        return wall - now_wall + now_mono
-
-    def latest(self, after: float = -math.inf) -> Any:
-        """The latest complete revolution captured at or after ``after`` [s, monotonic] (waits
-        for one: the first, or the next after a motion).
-
-        Raises:
-            LocoHarvError: no such revolution within ``config.timeout_s``; the driver's error
-                (no packets) while waiting.
-        """
-        deadline = time.monotonic() + self.config.timeout_s
-        with self._new:
-            while self._scan is None or float(self._scan.time) < after:
-                if self._error is not None and self._scan is None:
-                    raise LocoHarvError(str(self._error)) from self._error
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    what = "" if self._scan is None else " captured after the last motion"
-                    raise LocoHarvError(
-                        f"no LiDAR revolution{what} on udp/{self.config.port} in "
-                        f"{self.config.timeout_s:.1f} s: is the sensor (or `locoharv emulate "
-                        "--twin`) running?"
-                    )
-                self._new.wait(left)
-            return self._scan
-
-    def close(self) -> None:
-        """Stop reading and close the driver."""
-        self._closed.set()
-        if self._driver is not None:
-            self._driver.close()
-        if self._thread is not None:
-            self._thread.join(timeout=self.config.timeout_s + 1.0)
 
 
 @functools.lru_cache(maxsize=1)
@@ -485,39 +371,76 @@ class HardwareRobot:
         try:
             if arm == "spot_arm":
                 return self.spot.follow_arm(trajectory, self._stop)
-            return self._follow_servos(arm, trajectory, rate_hz)
+            return self._follow_servos({arm: trajectory}, rate_hz)[arm]
+        finally:
+            self._moved()
+
+    def follow_arms(
+        self, trajectories: Mapping[str, JointTrajectory], rate_hz: float = 10.0
+    ) -> dict[str, ExecutionReport]:
+        """Stream the small arms' trajectories together on the servo bus and wait until both
+        end (or ``stop``). The Spot arm moves alone (:meth:`follow`).
+
+        Raises:
+            ValueError: no trajectories, or ``spot_arm`` among them with another arm.
+        """
+        if not trajectories:
+            raise ValueError("follow_arms: no trajectories")
+        if "spot_arm" in trajectories:
+            if len(trajectories) > 1:
+                raise ValueError(
+                    f"the hardware backend moves the Spot arm alone; got {', '.join(trajectories)}"
+                )
+            return {"spot_arm": self.follow("spot_arm", trajectories["spot_arm"], rate_hz)}
+        self._stop.clear()
+        try:
+            return self._follow_servos(trajectories, rate_hz)
         finally:
             self._moved()
 
     def _follow_servos(
-        self, arm: str, trajectory: JointTrajectory, rate_hz: float
-    ) -> ExecutionReport:
-        stream = trajectory.sample(rate_hz)
+        self, trajectories: Mapping[str, JointTrajectory], rate_hz: float
+    ) -> dict[str, ExecutionReport]:
+        streams = {arm: t.sample(rate_hz).positions for arm, t in trajectories.items()}
+        n = max(len(p) for p in streams.values())
         period = 1.0 / rate_hz
         t_start = time.monotonic()
-        for k, q in enumerate(stream.positions):
-            self.servos.command_arm(arm, q, period)
+        for k in range(n):
+            for arm, positions in streams.items():
+                if k < len(positions):
+                    self.servos.command_arm(arm, positions[k], period)
             delay = t_start + (k + 1) * period - time.monotonic()
-            if k + 1 < len(stream.times) and delay > 0 and self._stop.wait(delay):
-                return ExecutionReport(False, k + 1, time.monotonic() - t_start, 0.0, "stopped")
-        goal = stream.positions[-1]
+            if k + 1 < n and delay > 0 and self._stop.wait(delay):
+                elapsed = time.monotonic() - t_start
+                return {
+                    arm: ExecutionReport(False, min(k + 1, len(p)), elapsed, 0.0, "stopped")
+                    for arm, p in streams.items()
+                }
+        goals = {arm: positions[-1] for arm, positions in streams.items()}
+        errors = dict.fromkeys(streams, math.inf)
         deadline = time.monotonic() + SETTLE_TIMEOUT_S
-        previous: NDArray[np.float64] | None = None
+        previous: dict[str, NDArray[np.float64]] = {}
         while True:
-            q = self.servos.read_arm(arm)
-            error = float(np.abs(q - goal).max())
-            if error < SETTLE_TOLERANCE_RAD or time.monotonic() > deadline:
+            q = {arm: self.servos.read_arm(arm) for arm in streams}
+            errors = {arm: float(np.abs(q[arm] - goals[arm]).max()) for arm in streams}
+            if max(errors.values()) < SETTLE_TOLERANCE_RAD or time.monotonic() > deadline:
                 break
-            if previous is not None and float(np.abs(q - previous).max()) <= SETTLED_STEP_RAD:
+            if previous and all(
+                float(np.abs(q[arm] - previous[arm]).max()) <= SETTLED_STEP_RAD for arm in streams
+            ):
                 break  # at rest short of the goal (module constants)
             previous = q
             if self._stop.wait(SETTLE_READ_PERIOD_S):
                 break
-        completed = error < 5 * SETTLE_TOLERANCE_RAD
-        reason = "" if completed else f"{arm} stopped {np.degrees(error):.1f}° short of the goal"
-        return ExecutionReport(
-            completed, len(stream.times), time.monotonic() - t_start, error, reason
-        )
+        elapsed = time.monotonic() - t_start
+        reports = {}
+        for arm, positions in streams.items():
+            error = errors[arm]
+            completed = error < 5 * SETTLE_TOLERANCE_RAD
+            short = f"{arm} stopped {np.degrees(error):.1f}° short of the goal"
+            reason = "" if completed else short
+            reports[arm] = ExecutionReport(completed, len(positions), elapsed, error, reason)
+        return reports
 
     def command_end_effector(self, name: str, value: float, duration_s: float) -> None:
         """One MOVE_TIME_WRITE over 80 % of ``duration_s``, then wait the rest [s]."""

@@ -5,8 +5,9 @@ held with the arms folded. In it the mission runs, one after the other, the Spot
 the view and the steps of the harvest sequence (a missed pinch's back-off and second pinch
 included); each is logged with its timing (``mission.states.nbv``, ``mission.states.harvest``:
 the arm or end-effector, start time, planned duration, and the planned joint path or the
-end-effector's command). The bound is the sum, in that sequential order, of each motion's
-least time under its actuator's limits:
+end-effector's command). The bound is the sum, in that order, of each motion's least time
+under its actuator's limits, where two motions the sequence lets run together
+(``Step.with_previous``: the arms' unfold and fold) count as the slower of the two:
 
 * An arm motion along its planned path: each joint must stop where it reverses, so its travel
   splits into monotone pieces of lengths d_k; a piece's least time under a speed limit v and an
@@ -122,6 +123,8 @@ class StepTiming:
         executed_s: the time the mission took for it, corrections included [s]; None when the
             log does not say.
         start_time_s: robot time the step started [s]; None when the log does not say.
+        with_previous: the sequence lets this motion run together with the one before it
+            (``Step.with_previous``).
     """
 
     step: str
@@ -130,6 +133,7 @@ class StepTiming:
     bound_s: float
     executed_s: float | None = None
     start_time_s: float | None = None
+    with_previous: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dictionary (times rounded to 0.1 ms)."""
@@ -140,6 +144,7 @@ class StepTiming:
             "bound_s": round(self.bound_s, 4),
             "executed_s": None if self.executed_s is None else round(self.executed_s, 4),
             "start_time_s": None if self.start_time_s is None else round(self.start_time_s, 4),
+            "with_previous": self.with_previous,
         }
 
 
@@ -286,15 +291,24 @@ def step_timings(
                 bound_s=bound,
                 executed_s=None if started is None else done - begin,
                 start_time_s=None if started is None else begin,
+                with_previous=bool(entry.get("with_previous", False)),
             )
         )
     return rows
 
 
 def cycle_bound(timings: Iterable[StepTiming]) -> float:
-    """The cycle's bound: the motions' least times summed, as the mission runs them one after
-    the other [s]."""
-    return float(sum(t.bound_s for t in timings))
+    """The cycle's bound: the motions' least times summed in the order the mission runs them,
+    a motion the sequence lets run with the one before it (``with_previous``, whether or not
+    the mission ran them together) counting only where it outlasts that one [s]."""
+    total = group = 0.0
+    for t in timings:
+        if t.with_previous:
+            group = max(group, t.bound_s)
+        else:
+            total += group
+            group = t.bound_s
+    return float(total + group)
 
 
 def cycle_fields(

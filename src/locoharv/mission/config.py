@@ -10,12 +10,14 @@ from typing import Literal
 
 from locoharv.errors import UnknownNameError
 
-__all__ = ["METHODS", "Method", "MissionConfig", "method_config", "paper_method"]
+__all__ = ["METHODS", "SCHEDULES", "Method", "MissionConfig", "method_config", "paper_method"]
 
 # The harvesting methods a mission can run (``method_config``): ``locoharv`` (this project's,
 # the defaults) and ``paper`` (the paper's own, ``paper_method``).
 Method = Literal["locoharv", "paper"]
 METHODS: tuple[str, ...] = ("locoharv", "paper")
+# How the harvest sequence's motions run (``MissionConfig.schedule``).
+SCHEDULES: tuple[str, ...] = ("overlap", "sequential")
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,12 @@ class MissionConfig:
         relocate_retries: looks again, ``settle_s`` apart, for a fruit swung out of reach [-].
         rate_hz: arm command rate [Hz] (the paper: 10 Hz).
         correct_steady_state: apply the executor's steady-state compensation.
+        schedule: how the harvest sequence's motions are run. ``overlap``: correction moves
+            only where a step's end must be exact (``Step.precise``), the arms' motions that
+            may run together (``Step.with_previous``, the planner's pair check) at once, and
+            end-effector commands sent without waiting (``Step.concurrent``) at no cost;
+            ``sequential``: every motion corrected, one arm after the other, every command
+            waited for at least one command period (the schedule before 2026-12-22).
         blocked_error_rad: an arm this far from its goal after a motion was blocked [rad].
         blocked_distance_m: a small arm's tool this far from its goal was blocked [m].
         settle_s: stand still this long after the view before perceiving [s].
@@ -83,6 +91,7 @@ class MissionConfig:
     relocate_retries: int = 2
     rate_hz: float = 10.0
     correct_steady_state: bool = True
+    schedule: Literal["overlap", "sequential"] = "overlap"
     blocked_error_rad: float = 0.15
     blocked_distance_m: float = 0.02
     settle_s: float = 0.5
@@ -115,6 +124,10 @@ class MissionConfig:
             )
         if self.relocate not in ("locator", "pinch", "none"):
             raise ValueError(f"unknown relocate {self.relocate!r}; available: locator, pinch, none")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(
+                f"unknown schedule {self.schedule!r}; available: {', '.join(SCHEDULES)}"
+            )
         if self.estimate not in ("corrected", "centroid"):
             raise ValueError(f"unknown estimate {self.estimate!r}; available: corrected, centroid")
         for name in (

@@ -7,12 +7,18 @@ e = q_goal − q_measured and re-commands q_goal + e (integral action at the tas
 iterations), clipped to the joint limits. Given a ``sag`` memory, the compensation an arm ended
 its last motion with is added to the whole of its next one, so that the arm does not drop back
 by the sag as that motion starts. This works the same on the twin and on hardware.
+
+Only a motion whose end must be exact (``precise``: the jaws around the stem, the cage around
+the fruit) stops for correction moves. After a free-space move the error is measured and
+learnt as the sag, without a move: the next motion starts with it fed forward, so it follows
+its path as well as after a correction, and the second or so that the correction moves take
+(0.2-0.5 s each, one to three a motion) is saved.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import MutableMapping
+from collections.abc import Mapping, MutableMapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,7 +27,7 @@ from locoharv.robot.arms import arm_chain, arm_joints
 from locoharv.robot.interface import ExecutionReport, Robot
 from locoharv.robot.trajectory import JointTrajectory, time_parameterize
 
-__all__ = ["follow_with_correction", "path_record"]
+__all__ = ["follow_arms_with_correction", "follow_with_correction", "path_record"]
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +71,7 @@ def follow_with_correction(
     rate_hz: float = 10.0,
     correct: bool = True,
     sag: MutableMapping[str, NDArray[np.float64]] | None = None,
+    precise: bool = True,
 ) -> ExecutionReport:
     """Stream ``trajectory`` to ``arm``, then remove the steady-state joint error.
 
@@ -80,24 +87,65 @@ def follow_with_correction(
             instead of dropping back by the full sag as the motion starts and following the
             path that much low (in the orchard twin up to 15 mm at the pincher: enough to
             brush the stem that the plan cleared by 4 mm).
+        precise: the motion's end must be exact: correction moves remove the error there.
+            False (a free-space move): no correction move; the error measured at the end
+            updates ``sag`` as the first correction would have, so the next motion starts
+            with it fed forward.
 
     Returns:
         The report of the main motion, with the final error after correction.
     """
-    feed = None if sag is None or not correct else sag.get(arm)
-    goal: NDArray[np.float64] = np.asarray(trajectory.positions[-1], dtype=float)
-    if feed is not None:
-        shifted = _shifted(trajectory, feed, arm)
-        report = robot.follow(arm, shifted, rate_hz)
-        command = np.asarray(shifted.positions[-1], dtype=float)
+    return follow_arms_with_correction(robot, {arm: trajectory}, rate_hz, correct, sag, precise)[
+        arm
+    ]
+
+
+def follow_arms_with_correction(
+    robot: Robot,
+    trajectories: Mapping[str, JointTrajectory],
+    rate_hz: float = 10.0,
+    correct: bool = True,
+    sag: MutableMapping[str, NDArray[np.float64]] | None = None,
+    precise: bool = True,
+) -> dict[str, ExecutionReport]:
+    """:func:`follow_with_correction` for arms that move together (``Robot.follow_arms``):
+    one stream for all, then each arm's correction (``precise``) or sag update in turn."""
+    goals: dict[str, NDArray[np.float64]] = {}
+    commands: dict[str, NDArray[np.float64]] = {}
+    streamed: dict[str, JointTrajectory] = {}
+    for arm, trajectory in trajectories.items():
+        feed = None if sag is None or not correct else sag.get(arm)
+        goals[arm] = np.asarray(trajectory.positions[-1], dtype=float)
+        streamed[arm] = trajectory if feed is None else _shifted(trajectory, feed, arm)
+        commands[arm] = np.asarray(streamed[arm].positions[-1], dtype=float)
+    if len(streamed) == 1:
+        ((arm, trajectory),) = streamed.items()
+        reports = {arm: robot.follow(arm, trajectory, rate_hz)}
     else:
-        report = robot.follow(arm, trajectory, rate_hz)
-        command = goal.copy()
+        reports = robot.follow_arms(streamed, rate_hz)
     if not correct:
-        return report
+        return reports
+    return {
+        arm: _finish(robot, arm, goals[arm], commands[arm], reports[arm], rate_hz, sag, precise)
+        for arm in streamed
+    }
+
+
+def _finish(
+    robot: Robot,
+    arm: str,
+    goal: NDArray[np.float64],
+    command: NDArray[np.float64],
+    report: ExecutionReport,
+    rate_hz: float,
+    sag: MutableMapping[str, NDArray[np.float64]] | None,
+    precise: bool,
+) -> ExecutionReport:
+    """After ``arm``'s motion to ``goal`` (commanded to ``command``): the correction moves
+    (``precise``) or none, and the sag learnt."""
     chain = arm_chain(arm)
     error = goal - robot.joint_positions(arm)
-    for _ in range(CORRECTION_ITERATIONS):
+    for _ in range(CORRECTION_ITERATIONS if precise else 0):
         worst = float(np.abs(error).max())
         if worst < CORRECTION_TOLERANCE_RAD:
             break
@@ -120,14 +168,19 @@ def follow_with_correction(
     final = float(np.abs(error).max())
     logger.debug("%s: residual error %.2f° after correction", arm, np.degrees(final))
     if sag is not None:
-        if final < 5 * CORRECTION_TOLERANCE_RAD:
+        if precise and final < 5 * CORRECTION_TOLERANCE_RAD:
             sag[arm] = command - goal
+        elif not precise and final <= CORRECTION_MAX_RAD:
+            # What the first correction would have commanded: the sag at this pose.
+            offset = np.clip(command + error - goal, -CORRECTION_MAX_RAD, CORRECTION_MAX_RAD)
+            sag[arm] = np.clip(goal + offset, chain.lower, chain.upper) - goal
         else:
             sag.pop(arm, None)  # blocked or far off: nothing to learn from
+    done = final < 5 * CORRECTION_TOLERANCE_RAD or (not precise and report.completed)
     return ExecutionReport(
-        report.completed or final < 5 * CORRECTION_TOLERANCE_RAD,
+        report.completed or done,
         report.commands,
         report.duration_s,
         report.max_tracking_error_rad,
-        "" if final < 5 * CORRECTION_TOLERANCE_RAD else report.reason,
+        "" if done else report.reason,
     )

@@ -386,16 +386,8 @@ class SafeRobot:
         return self.robot.body_pose()
 
     # ------------------------------------------------------------------ Robot: commands
-    def follow(
-        self, arm: str, trajectory: JointTrajectory, rate_hz: float = 10.0
-    ) -> ExecutionReport:
-        """Check ``trajectory`` against ``arm``'s limits and stream it (or log it in dry run).
-
-        Raises:
-            EStopError: the E-Stop is latched.
-            UnknownNameError: ``arm`` has no limits.
-        """
-        self._check_estop("follow")
+    def _checked(self, arm: str, trajectory: JointTrajectory, rate_hz: float) -> JointTrajectory:
+        """``trajectory`` within ``arm``'s limits, as it will be streamed; recorded."""
         stream, scale, clipped = enforce_limits(self.limits.arm(arm), trajectory, rate_hz)
         if scale > 1.0:
             logger.warning("%s: stream too fast, slowed down %.3fx", arm, scale)
@@ -414,6 +406,19 @@ class SafeRobot:
             },
             sent=not self.dry_run,
         )
+        return stream
+
+    def follow(
+        self, arm: str, trajectory: JointTrajectory, rate_hz: float = 10.0
+    ) -> ExecutionReport:
+        """Check ``trajectory`` against ``arm``'s limits and stream it (or log it in dry run).
+
+        Raises:
+            EStopError: the E-Stop is latched.
+            UnknownNameError: ``arm`` has no limits.
+        """
+        self._check_estop("follow")
+        stream = self._checked(arm, trajectory, rate_hz)
         if self.dry_run:
             self._dry_elapsed += stream.duration
             self._dry_joints[arm] = stream.positions[-1].copy()
@@ -421,6 +426,33 @@ class SafeRobot:
         self._begin(stream.duration + self.settle_s)
         try:
             return self.robot.follow(arm, stream, rate_hz)
+        finally:
+            self._end()
+
+    def follow_arms(
+        self, trajectories: Mapping[str, JointTrajectory], rate_hz: float = 10.0
+    ) -> dict[str, ExecutionReport]:
+        """:meth:`follow` for several arms at once: each checked against its limits, all
+        streamed together (or logged in dry run).
+
+        Raises:
+            EStopError: the E-Stop is latched.
+            UnknownNameError: an arm has no limits.
+        """
+        self._check_estop("follow_arms")
+        streams = {arm: self._checked(arm, t, rate_hz) for arm, t in trajectories.items()}
+        duration = max(s.duration for s in streams.values())
+        if self.dry_run:
+            self._dry_elapsed += duration
+            for arm, stream in streams.items():
+                self._dry_joints[arm] = stream.positions[-1].copy()
+            return {
+                arm: ExecutionReport(True, len(s.times), s.duration, 0.0, "dry run")
+                for arm, s in streams.items()
+            }
+        self._begin(duration + self.settle_s)
+        try:
+            return self.robot.follow_arms(streams, rate_hz)
         finally:
             self._end()
 

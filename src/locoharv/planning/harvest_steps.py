@@ -49,6 +49,14 @@ class Step:
             turning the cage to its start angle while it travels under the fruit).
         carrying: an arm motion with the detached fruit in the cage: it runs at
             ``SequenceConfig.carry_speed_fraction`` of the servos' speed.
+        precise: an arm motion whose end must be exact (the jaws around the stem, the cage
+            around the fruit): the executor removes the servos' steady-state sag there with
+            correction moves. Elsewhere (free-space moves) it measures the sag and feeds it
+            into the next motion without stopping to correct it
+            (``mission.execution.follow_with_correction``).
+        with_previous: an arm motion that may start together with the step before it (the
+            other arm's motion): the planner runs the two at once when their time-aligned
+            paths keep the arms apart (``plan_harvest_at``), else one after the other.
     """
 
     name: str
@@ -60,6 +68,8 @@ class Step:
     allow: tuple[Literal["pincher_peduncle", "pincher_fruit", "cage_fruit"], ...] = ()
     concurrent: bool = False
     carrying: bool = False
+    precise: bool = False
+    with_previous: bool = False
 
 
 # While the pincher holds the stem, its pads may touch the fruit's neck below (a short
@@ -75,9 +85,15 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step("open_pincher", end_effector="pincher", value=0.0, concurrent=True),
     Step("open_cage", end_effector="cage", value=0.0, concurrent=True),
     Step("unfold_left", arm="left_arm", target="extended"),
-    Step("unfold_right", arm="right_arm", target="extended"),
+    Step("unfold_right", arm="right_arm", target="extended", with_previous=True),
     Step("left_pregrasp", arm="left_arm", target="pregrasp"),
-    Step("left_to_peduncle", arm="left_arm", target="grasp", allow=("pincher_peduncle",)),
+    Step(
+        "left_to_peduncle",
+        arm="left_arm",
+        target="grasp",
+        allow=("pincher_peduncle",),
+        precise=True,
+    ),
     Step("pinch", end_effector="pincher", value=1.0, allow=("pincher_peduncle",)),
     Step("ready_roll", end_effector="roll", detach_fraction=-0.5, concurrent=True),
     Step(
@@ -91,6 +107,7 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
         arm="right_arm",
         target="cage",
         allow=_HOLDING_BOTH,
+        precise=True,
     ),
     Step(
         "close_cage",
@@ -116,9 +133,23 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
         target="retract",
         allow=_HOLDING_BOTH,
     ),
-    Step("right_retract", arm="right_arm", target="retract", allow=("cage_fruit",), carrying=True),
+    Step(
+        "right_retract",
+        arm="right_arm",
+        target="retract",
+        allow=("cage_fruit",),
+        carrying=True,
+        with_previous=True,
+    ),
     Step("fold_left", arm="left_arm", target="folded", allow=("cage_fruit",)),
-    Step("fold_right", arm="right_arm", target="carry", allow=("cage_fruit",), carrying=True),
+    Step(
+        "fold_right",
+        arm="right_arm",
+        target="carry",
+        allow=("cage_fruit",),
+        carrying=True,
+        with_previous=True,
+    ),
 )
 
 

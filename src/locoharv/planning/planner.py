@@ -327,6 +327,13 @@ class TriManualPlanner:
         ) -> JointTrajectory:
             return self._path(arm, q_a, q_b, is_valid)
 
+        def pair_validity(allow: tuple[str, ...]) -> Callable[[Mapping[str, NDArray]], bool]:
+            acm = self._base_acm
+            for name in allow:
+                acm = AllowedCollisions(acm.pairs | grasp_acm[name].pairs)
+            self._checker.set_acm(acm)
+            return lambda q_by_arm: self._checker.is_valid(q_by_arm, moving_only=True)
+
         # The cage moves open (fingers splayed) in every arm step up to the encircle; it is
         # checked so (splayed fingers reach wider than straight ones).
         fingers = self.spec.cage_finger_joints
@@ -343,6 +350,8 @@ class TriManualPlanner:
                 self.config.sequence,
                 tuple(sequence),
                 spec=self.spec,
+                pair_validity=pair_validity,
+                max_step_rad=self.config.paths.max_step_rad,
             )
         finally:
             self._checker.set_acm(self._base_acm)

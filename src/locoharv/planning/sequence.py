@@ -74,7 +74,12 @@ _LEFT_GRASP_STEPS = frozenset(
 
 @dataclass(frozen=True)
 class PlannedStep:
-    """A planned step: an arm trajectory or a timed end-effector command."""
+    """A planned step: an arm trajectory or a timed end-effector command.
+
+    ``with_previous``: the step runs together with the one before it (the other arm's motion),
+    both starting at ``start_time_s``: its ``Step.with_previous`` asked for it and the pair's
+    time-aligned paths keep the arms apart (:func:`pair_keeps_apart`).
+    """
 
     step: Step
     start_time_s: float
@@ -83,6 +88,7 @@ class PlannedStep:
     end_effector_value: float | None = None
     planning_time_s: float = 0.0
     method: str = ""
+    with_previous: bool = False
 
 
 @dataclass(frozen=True)
@@ -96,9 +102,8 @@ class HarvestPlan:
 
     @property
     def duration_s(self) -> float:
-        """Execution time of the whole sequence [s]."""
-        last = self.steps[-1]
-        return last.start_time_s + last.duration_s
+        """Execution time of the whole sequence [s] (steps that run together overlap)."""
+        return max(p.start_time_s + p.duration_s for p in self.steps)
 
     def trajectories(self) -> dict[str, JointTrajectory]:
         """Arm trajectories by step name."""
@@ -111,6 +116,50 @@ ValidityFactory = Callable[
     [str, tuple[str, ...], Mapping[str, NDArray[np.float64]]], Callable[[NDArray[np.float64]], bool]
 ]
 PathFunction = Callable[..., JointTrajectory]
+# ``pair_validity(allow) -> is_valid(q_by_arm)``: both small arms at once, the grasp contacts in
+# ``allow`` permitted.
+PairValidityFactory = Callable[
+    [tuple[str, ...]], Callable[[Mapping[str, NDArray[np.float64]]], bool]
+]
+
+# Two arms run together only if their paths keep apart with either one this late [s]: one
+# command period at the paper's 10 Hz (the bus writes the arms' servos one after the other, and
+# either arm may settle a period later than the other).
+PAIR_LAG_S = 0.1
+
+
+def pair_keeps_apart(
+    first: JointTrajectory,
+    second: JointTrajectory,
+    arms: tuple[str, str],
+    is_valid: Callable[[Mapping[str, NDArray[np.float64]]], bool],
+    max_step_rad: float,
+    lag_s: float = PAIR_LAG_S,
+) -> bool:
+    """Whether ``first`` (``arms[0]``'s) and ``second`` (``arms[1]``'s), both started at once,
+    keep the arms collision-free at every instant, with either arm up to ``lag_s`` [s] behind.
+
+    Both are sampled on one time grid fine enough that no joint moves more than
+    ``max_step_rad`` [rad] between samples (the planner's own edge resolution), each held at
+    its end once it has finished, and checked together by ``is_valid(q_by_arm)``.
+    """
+    a = first.shifted(-float(first.times[0]))
+    b = second.shifted(-float(second.times[0]))
+    horizon = max(a.duration, b.duration) + lag_s
+    speed = max(
+        float(np.abs(a.velocities).max(initial=0.0)), float(np.abs(b.velocities).max(initial=0.0))
+    )
+    n = max(2, math.ceil(horizon * max(speed, 1e-9) / max_step_rad) + 1)
+    t = np.linspace(0.0, horizon, n)
+    qa, qb = a.at(t), b.at(t)
+    lags = (0, round(lag_s / (t[1] - t[0]))) if lag_s > 0 else (0,)
+    for lag in lags:
+        for shift in {lag, -lag}:
+            for k in range(n):
+                j = min(max(k + shift, 0), n - 1)
+                if not is_valid({arms[0]: qa[k], arms[1]: qb[j]}):
+                    return False
+    return True
 
 
 def _joint_goal(
@@ -173,6 +222,8 @@ def plan_harvest(
     sequence: tuple[Step, ...] = HARVEST_SEQUENCE,
     *,
     spec: HarvesterSpec = LOCOHARV3,
+    pair_validity: PairValidityFactory | None = None,
+    max_step_rad: float = math.radians(0.5),
 ) -> HarvestPlan:
     """Plan every step of ``sequence`` for ``fruit``, grasping the peduncle as high as it can.
 
@@ -190,7 +241,17 @@ def plan_harvest(
     cfg = config
     while True:
         try:
-            return plan_harvest_at(fruit, q_start, validity, plan_path, cfg, sequence, spec=spec)
+            return plan_harvest_at(
+                fruit,
+                q_start,
+                validity,
+                plan_path,
+                cfg,
+                sequence,
+                spec=spec,
+                pair_validity=pair_validity,
+                max_step_rad=max_step_rad,
+            )
         except SequenceStepError as exc:
             first = first or exc
             # A grasp in collision (IK solutions exist, all blocked): try a lower grasp.
@@ -227,6 +288,8 @@ def plan_harvest_at(
     sequence: tuple[Step, ...] = HARVEST_SEQUENCE,
     *,
     spec: HarvesterSpec = LOCOHARV3,
+    pair_validity: PairValidityFactory | None = None,
+    max_step_rad: float = math.radians(0.5),
 ) -> HarvestPlan:
     """Plan every step of ``sequence`` for ``fruit`` with the configured grasp height.
 
@@ -241,6 +304,10 @@ def plan_harvest_at(
         config: sequence geometry and timing.
         sequence: the steps.
         spec: the harvester (the small arms' chains and poses).
+        pair_validity: ``pair_validity(allow) -> is_valid(q_by_arm)``, the check of both small
+            arms together; a step with ``Step.with_previous`` runs with the one before it when
+            :func:`pair_keeps_apart` holds for the two. None: every step runs after the last.
+        max_step_rad: the pair check's resolution [rad] (the path planner's edge step).
 
     Raises:
         SequenceStepError: a step cannot be planned; the message names the step and why.
@@ -298,18 +365,42 @@ def plan_harvest_at(
             ) from exc
         if step.carrying:
             traj = traj.slowed(1.0 / config.carry_speed_fraction)
-        traj = traj.shifted(t - float(traj.times[0]))
+        start, together = t, False
+        previous = planned[-1] if planned else None
+        if (
+            step.with_previous
+            and pair_validity is not None
+            and previous is not None
+            and previous.trajectory is not None
+            and previous.step.arm not in (None, arm)
+            and not previous.with_previous
+        ):
+            assert previous.step.arm is not None
+            allow = tuple(dict.fromkeys((*previous.step.allow, *step.allow)))
+            together = pair_keeps_apart(
+                previous.trajectory,
+                traj,
+                (previous.step.arm, arm),
+                pair_validity(allow),
+                max_step_rad,
+            )
+            if together:
+                start = previous.start_time_s
+            else:
+                logger.info("%s: the arms' paths meet; after %s", step.name, previous.step.name)
+        traj = traj.shifted(start - float(traj.times[0]))
         planned.append(
             PlannedStep(
                 step,
-                t,
+                start,
                 traj.duration,
                 trajectory=traj,
                 planning_time_s=time.perf_counter() - t0,
                 method="path",
+                with_previous=together,
             )
         )
-        t += traj.duration
+        t = max(t, start + traj.duration)
         q[arm] = goal
         logger.debug("planned %s: %.2f s", step.name, traj.duration)
     return HarvestPlan(tuple(planned), fruit, time.perf_counter() - t_plan, final_q=q)

@@ -7,6 +7,7 @@ implement it over the Spot SDK, the LX-16A bus and the RealSense.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -59,9 +60,17 @@ class Robot(Protocol):
         """Stream ``trajectory`` to ``arm`` at ``rate_hz`` and wait until it ends."""
         ...
 
+    def follow_arms(
+        self, trajectories: Mapping[str, JointTrajectory], rate_hz: float = 10.0
+    ) -> dict[str, ExecutionReport]:
+        """Stream several arms' trajectories at ``rate_hz``, all starting now, and wait until
+        every one ends; the reports by arm."""
+        ...
+
     def command_end_effector(self, name: str, value: float, duration_s: float) -> None:
         """Command ``pincher``/``cage`` (close fraction in [0, 1]) or ``roll`` [rad] and wait
-        ``duration_s`` [s]."""
+        ``duration_s`` [s]; ``duration_s`` <= 0: send it and return (the servo moves on while
+        the next commands run)."""
         ...
 
     def command_base(self, vx: float, vy: float, wz: float) -> None:

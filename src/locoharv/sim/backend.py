@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import weakref
+from collections.abc import Mapping
 from dataclasses import replace
 
 import numpy as np
@@ -158,39 +159,69 @@ class SimRobot:
         self, arm: str, trajectory: JointTrajectory, rate_hz: float = 10.0
     ) -> ExecutionReport:
         """Stream ``trajectory`` to ``arm`` at ``rate_hz``, then let the joints settle."""
-        names = arm_joints(arm)
-        if tuple(trajectory.joint_names) != tuple(names):
-            raise ValueError(f"{arm}: trajectory joints {trajectory.joint_names} are not {names}")
-        samples = trajectory.sample(rate_hz)
+        return self.follow_arms({arm: trajectory}, rate_hz)[arm]
+
+    def follow_arms(
+        self, trajectories: Mapping[str, JointTrajectory], rate_hz: float = 10.0
+    ) -> dict[str, ExecutionReport]:
+        """Stream each arm's trajectory at ``rate_hz``, all from now, then let the joints
+        settle; an arm whose trajectory ends first holds its last setpoint."""
+        if not trajectories:
+            raise ValueError("follow_arms: no trajectories")
+        streams = {}
+        for arm, trajectory in trajectories.items():
+            names = arm_joints(arm)
+            if tuple(trajectory.joint_names) != tuple(names):
+                raise ValueError(
+                    f"{arm}: trajectory joints {trajectory.joint_names} are not {names}"
+                )
+            streams[arm] = trajectory.sample(rate_hz).positions
         period = 1.0 / rate_hz
         t0 = self.sim.time
-        if arm == "spot_arm":
+        if "spot_arm" in streams:
             self.sim.release_hand()
-        worst = 0.0
-        for k, q in enumerate(samples.positions):
-            # Each setpoint is reached over one period: MOVE_TIME_WRITE on the LX-16A, and
-            # the interpolated joint trajectory Spot's arm follows.
-            self.sim.set_arm_target(arm, q, period)
-            if k < len(samples.positions) - 1:
+        worst = dict.fromkeys(streams, 0.0)
+        n = max(len(p) for p in streams.values())
+        for k in range(n):
+            for arm, positions in streams.items():
+                if k < len(positions):
+                    # Each setpoint is reached over one period: MOVE_TIME_WRITE on the
+                    # LX-16A, and the interpolated joint trajectory Spot's arm follows.
+                    self.sim.set_arm_target(arm, positions[k], period)
+            if k < n - 1:
                 self.sim.step(period)
-            worst = max(worst, float(np.abs(self.sim.joint_positions(arm) - q).max()))
-        goal = samples.positions[-1]
+            for arm, positions in streams.items():
+                q = positions[min(k, len(positions) - 1)]
+                error = float(np.abs(self.sim.joint_positions(arm) - q).max())
+                worst[arm] = max(worst[arm], error)
+        goals = {arm: positions[-1] for arm, positions in streams.items()}
+
+        def off(arm: str) -> float:
+            return float(np.abs(self.sim.joint_positions(arm) - goals[arm]).max())
+
         waited = 0.0
         while waited < SETTLE_TIMEOUT_S:
-            if float(np.abs(self.sim.joint_positions(arm) - goal).max()) < SETTLE_TOLERANCE_RAD:
+            if all(off(arm) < SETTLE_TOLERANCE_RAD for arm in streams):
                 break
-            if waited > 0 and float(np.abs(self.sim.joint_velocities(arm)).max()) < (
-                SETTLED_SPEED_RAD_S
+            if waited > 0 and all(
+                float(np.abs(self.sim.joint_velocities(arm)).max()) < SETTLED_SPEED_RAD_S
+                for arm in streams
             ):
                 break
             self.sim.step(0.02)
             waited += 0.02
-        final = float(np.abs(self.sim.joint_positions(arm) - goal).max())
-        if arm == "spot_arm" and not np.any(self.sim.base.commanded):
+        if "spot_arm" in streams and not np.any(self.sim.base.commanded):
             self.sim.hold_hand()  # Spot holds the hand where the motion ended
-        completed = final < 5 * SETTLE_TOLERANCE_RAD
-        reason = "" if completed else f"{arm} stopped {np.degrees(final):.1f}° short of the goal"
-        return ExecutionReport(completed, len(samples.positions), self.sim.time - t0, worst, reason)
+        reports = {}
+        for arm, positions in streams.items():
+            final = off(arm)
+            completed = final < 5 * SETTLE_TOLERANCE_RAD
+            short = f"{arm} stopped {np.degrees(final):.1f}° short of the goal"
+            reason = "" if completed else short
+            reports[arm] = ExecutionReport(
+                completed, len(positions), self.sim.time - t0, worst[arm], reason
+            )
+        return reports
 
     def command_end_effector(
         self, name: str, value: float, duration_s: float, rate_hz: float = 10.0
@@ -201,7 +232,13 @@ class SimRobot:
         gear train's reflected inertia.) The hardware driver sends one MOVE_TIME_WRITE over the
         same 80 % instead (``drivers.hardware.HardwareRobot.command_end_effector``); commanding
         the twin that way gave the same outcomes and twist peaks on the orchard's seed 0,
-        trials 0-4 (issue 18's note)."""
+        trials 0-4 (issue 18's note). ``duration_s`` <= 0: sent and not waited for."""
+        if duration_s <= 0:
+            # Sent and not waited for (``Step.concurrent``): the servo moves while the next
+            # commands run, over one command period as the hardware driver's
+            # MOVE_TIME_WRITE does.
+            self.sim.set_end_effector(name, value, 1.0 / rate_hz)
+            return
         start = self.end_effector_position(name)
         n = max(1, round(0.8 * duration_s * rate_hz))
         for k in range(1, n + 1):

@@ -18,7 +18,7 @@ unreachable by the components' own references, which is what a test can hold the
 from __future__ import annotations
 
 import types
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import replace
 from typing import Any
 
@@ -69,6 +69,11 @@ class RobotPort:
         self, arm: str, trajectory: JointTrajectory, rate_hz: float = 10.0
     ) -> ExecutionReport:
         return self._robot.follow(arm, trajectory, rate_hz)
+
+    def follow_arms(
+        self, trajectories: Mapping[str, JointTrajectory], rate_hz: float = 10.0
+    ) -> dict[str, ExecutionReport]:
+        return self._robot.follow_arms(trajectories, rate_hz)
 
     def command_end_effector(self, name: str, value: float, duration_s: float) -> None:
         self._robot.command_end_effector(name, value, duration_s)

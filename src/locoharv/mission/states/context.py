@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import PathPlanningError
 from locoharv.mission.config import MissionConfig
-from locoharv.mission.execution import follow_with_correction
+from locoharv.mission.execution import follow_arms_with_correction, follow_with_correction
 from locoharv.mission.locator import FruitEstimate, FruitLocator
 from locoharv.mission.operator import Operator, Prompt, TargetHint
 from locoharv.mission.outcomes import Outcome
@@ -29,7 +29,7 @@ from locoharv.mission.world import WorldModel
 from locoharv.planning.planner import ViewPlan
 from locoharv.planning.scene import FruitBodies, PlanningScene
 from locoharv.planning.sequence import FruitTarget, HarvestPlan, SequenceConfig, Step
-from locoharv.robot.interface import Robot
+from locoharv.robot.interface import ExecutionReport, Robot
 from locoharv.robot.spec import HarvesterSpec
 from locoharv.robot.trajectory import JointTrajectory
 from locoharv.robot.transforms import inverse
@@ -309,14 +309,48 @@ class MissionContext:
 
     # ------------------------------------------------------------------ motions
     def follow(
-        self, arm: str, trajectory: JointTrajectory, what: str, placed: bool = False
+        self,
+        arm: str,
+        trajectory: JointTrajectory,
+        what: str,
+        placed: bool = False,
+        precise: bool = True,
     ) -> None:
-        """Execute ``trajectory``; raises :class:`AttemptFailed` (collision abort) when the arm
-        stopped far short of its goal (or, ``placed``, a small arm's tool did)."""
+        """Execute ``trajectory`` (``precise``: corrected at its end, ``mission.execution``);
+        raises :class:`AttemptFailed` (collision abort) when the arm stopped far short of its
+        goal (or, ``placed``, a small arm's tool did)."""
+        self.follow_together(((arm, trajectory, what, placed, precise),))
+
+    def follow_together(
+        self, motions: Sequence[tuple[str, JointTrajectory, str, bool, bool]]
+    ) -> None:
+        """Execute several arms' motions at once, each ``(arm, trajectory, what, placed,
+        precise)`` as :meth:`follow` takes them; the first arm found blocked fails the
+        attempt."""
         c = self.config
-        report = follow_with_correction(
-            self.robot, arm, trajectory, c.rate_hz, c.correct_steady_state, self.sag
+        precise = any(m[4] for m in motions)
+        if len(motions) > 1 and not all(m[4] == precise for m in motions):
+            raise ValueError("motions run together are all precise or none")
+        reports = follow_arms_with_correction(
+            self.robot,
+            {arm: trajectory for arm, trajectory, *_ in motions},
+            c.rate_hz,
+            c.correct_steady_state,
+            self.sag,
+            precise,
         )
+        for arm, trajectory, what, placed, _ in motions:
+            self._check_reached(arm, trajectory, what, placed, reports[arm])
+
+    def _check_reached(
+        self,
+        arm: str,
+        trajectory: JointTrajectory,
+        what: str,
+        placed: bool,
+        report: ExecutionReport,
+    ) -> None:
+        c = self.config
         goal = np.asarray(trajectory.positions[-1], dtype=float)
         q = self.robot.joint_positions(arm)
         error = float(np.abs(goal - q).max())

@@ -76,7 +76,8 @@ def plan(
 def _timing(step_plan: PlannedStep, start_time: float) -> dict[str, Any]:
     """What a step's log entry keeps for the cycle's bound (``experiments.cycle_bound``): the
     arm or end-effector that moved, when the step started [s], its planned duration [s], and
-    the planned joint path [rad] or the end-effector's command (close fraction, roll [rad])."""
+    the planned joint path [rad] or the end-effector's command (close fraction, roll [rad]);
+    ``with_previous`` when the sequence lets it run together with the step before it."""
     step = step_plan.step
     data: dict[str, Any] = {
         "arm": step.arm if step.arm is not None else step.end_effector,
@@ -85,6 +86,8 @@ def _timing(step_plan: PlannedStep, start_time: float) -> dict[str, Any]:
     }
     if step_plan.trajectory is not None:
         data["path_rad"] = path_record(step_plan.trajectory)
+        if step.with_previous:
+            data["with_previous"] = True
     else:
         value = step_plan.end_effector_value
         data["value"] = None if value is None else round(float(value), 6)
@@ -94,21 +97,62 @@ def _timing(step_plan: PlannedStep, start_time: float) -> dict[str, Any]:
 
 def execute(ctx: MissionContext, planned: HarvestPlan, phase: str) -> None:
     """Run ``planned`` step by step (the attempt's time budget checked before each); each
-    step's log entry carries its timing (:func:`_timing`)."""
-    for step_plan in planned.steps:
+    step's log entry carries its timing (:func:`_timing`).
+
+    The ``overlap`` schedule (``MissionConfig.schedule``) runs a step the plan found able to
+    run with the one before it (``PlannedStep.with_previous``) together with it, corrects only
+    precise steps (``Step.precise``), and sends concurrent end-effector commands without
+    waiting;
+    ``sequential`` runs one step after another, every motion corrected and every
+    command waited for at least one command period."""
+    overlap = ctx.config.schedule == "overlap"
+    steps = planned.steps
+    k = 0
+    while k < len(steps):
         ctx.check_timeout()
+        step_plan = steps[k]
         step = step_plan.step
         start_time = ctx.robot.time()
+        pair = steps[k + 1] if k + 1 < len(steps) else None
+        if (
+            overlap
+            and pair is not None
+            and pair.with_previous
+            and step_plan.trajectory is not None
+            and pair.trajectory is not None
+        ):
+            assert step.arm is not None and pair.step.arm is not None
+            ctx.follow_together(
+                [
+                    (s.step.arm, s.trajectory, s.step.name, s.step.target == "cage", False)
+                    for s in (step_plan, pair)
+                    if s.step.arm is not None and s.trajectory is not None
+                ]
+            )
+            for s in (step_plan, pair):
+                done = f"{phase}: {s.step.name} done"
+                ctx.emit("step", done, step=s.step.name, **_timing(s, start_time))
+            k += 2
+            continue
         if step_plan.trajectory is not None and step.arm is not None:
             # The cage closes where it stands (a missed pinch is caught by the pincher).
-            ctx.follow(step.arm, step_plan.trajectory, step.name, step.target == "cage")
-        elif step.end_effector is not None and step_plan.end_effector_value is not None:
-            ctx.robot.command_end_effector(
-                step.end_effector, step_plan.end_effector_value, step_plan.duration_s
+            ctx.follow(
+                step.arm,
+                step_plan.trajectory,
+                step.name,
+                step.target == "cage",
+                precise=step.precise or not overlap,
             )
+        elif step.end_effector is not None and step_plan.end_effector_value is not None:
+            duration = step_plan.duration_s
+            if not overlap and step.concurrent:
+                duration = 1.0 / ctx.config.rate_hz  # one command period, waited for
+            value = step_plan.end_effector_value
+            ctx.robot.command_end_effector(step.end_effector, value, duration)
         ctx.emit(
             "step", f"{phase}: {step.name} done", step=step.name, **_timing(step_plan, start_time)
         )
+        k += 1
 
 
 def _pinch(ctx: MissionContext, estimate: FruitEstimate) -> FruitEstimate:

@@ -58,7 +58,9 @@ def run(ctx: MissionContext) -> Transition:
         paths=[view_tool_path(view.scene, view, ctx.spec).to_dict()],
     )
     start_time = robot.time()
-    ctx.follow("spot_arm", view.trajectory, "view")
+    # The view need not be exact (the camera's pose is measured, and the harvest is planned
+    # in the mount frame of the measured Spot arm): corrected only on the sequential schedule.
+    ctx.follow("spot_arm", view.trajectory, "view", precise=c.schedule == "sequential")
     # The move's timing, for the cycle's bound (experiments.cycle_bound), as a step's entry.
     ctx.emit(
         "view_reached",
