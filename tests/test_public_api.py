@@ -34,11 +34,15 @@ EXTRA_MODULES = (
     "ultralytics",  # train
     "torch",
     "pydrake",  # bench
+    "mink",
+    "pytracik",
     "pyoctomap",
 )
-# Extras whose packages the test extra must pull, so CI exercises them (train and bench's
-# Drake are run by their own commands, not the suite).
-EXTRAS_IN_TEST = ("detector", "servos", "lidar", "spot", "realsense", "console", "scale")
+# Extras whose packages the test extra must pull, so CI exercises them (train is run by its
+# own command, not the suite).
+EXTRAS_IN_TEST = (
+    "detector", "servos", "lidar", "spot", "realsense", "console", "scale", "bench",
+)  # fmt: skip
 
 
 def _requirement_name(requirement: str) -> str:

@@ -38,6 +38,18 @@ def add_parser(subparsers: common.Subparsers) -> None:
     )
     common.add_seed_option(p, "sampling seed")
     p.add_argument("--no-drake", action="store_true", help="skip the Drake comparison")
+    p.add_argument(
+        "--peers",
+        default=None,
+        help="IK peers to compare, comma-separated: drake, mink, tracik (default all; "
+        "'none' for none)",
+    )
+    p.add_argument(
+        "--ik-budget-ms",
+        type=common.positive_float,
+        default=None,
+        help="per-target time budget of the IK peers, restarts included [ms] (default 20)",
+    )
     common.add_json_option(p)
     p.set_defaults(func=cmd_bench_planning)
     p = bench.add_parser("perception", help="detector and pose pipeline time per frame")
@@ -93,13 +105,39 @@ def cmd_bench_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_peers(text: str | None) -> tuple[str, ...] | None:
+    """The ``--peers`` option: None for the default, each name one of ``bench_peers.PEERS``."""
+    if text is None:
+        return None
+    from locoharv.errors import UnknownNameError
+    from locoharv.experiments.bench_peers import PEERS
+
+    names = common.split_names(text)
+    if names == ("none",):
+        return ()
+    for name in names:
+        if name not in PEERS:
+            raise UnknownNameError("IK peer", name, PEERS)
+    return names
+
+
 def cmd_bench_planning(args: argparse.Namespace) -> int:
-    """Time IK, the dual-arm plan, NBV and the collision check (and Drake's IK, if installed)."""
+    """Time IK, the dual-arm plan, NBV and the collision check, and the IK peers if installed."""
     common.check_out_file(args.json, "--json")
+    peers = _check_peers(args.peers)
+    from rich import box
+    from rich.markup import escape
     from rich.progress import Progress
 
+    from locoharv.experiments.bench_peers import (
+        IK_BUDGET_MS,
+        PEER_COLUMNS,
+        peer_notes,
+        peer_rows,
+    )
     from locoharv.experiments.bench_planning import benchmark_planning
 
+    budget = IK_BUDGET_MS if args.ik_budget_ms is None else args.ik_budget_ms
     console = common.rich_console()
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("planning benchmark", total=1.0)
@@ -113,6 +151,8 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
             nbv_targets=args.nbv_targets,
             with_drake=not args.no_drake,
             progress=progress,
+            peers=peers,
+            ik_budget_ms=budget,
         )
     common.write_json(args.json, result)
     table = common.results_table(
@@ -123,7 +163,7 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
         "ik": "<= 0.5 ms, >= 99.5 %",
         "dual_arm_plan": "<= 20 ms, >= 99 %",
         "nbv": "<= 50 ms",
-        "drake_ik": "",
+        "drake_ik": "bent start, restarts",
     }
     goals["ik_without_collision_check"] = "same problem as Drake's"
     for key in ("ik", "ik_without_collision_check", "dual_arm_plan", "nbv", "drake_ik"):
@@ -144,8 +184,23 @@ def cmd_bench_planning(args: argparse.Namespace) -> int:
     )
     if "speedup_vs_drake" in result:
         console.print(
-            f"speed-up vs Drake's InverseKinematics: {result['speedup_vs_drake']:.0f}x (goal >= 5x)"
+            "speed-up vs Drake's InverseKinematics (bent start, restarts): "
+            f"{result['speedup_vs_drake']:.1f}x (goal >= 5x)"
         )
+    if "peers" in result:
+        peer_table = common.results_table(
+            f"IK peers: same {args.targets} targets, 1 mm / 1°, "
+            f"{result['peer_problems']['budget_ms']:g} ms budget",
+            PEER_COLUMNS,
+        )
+        peer_table.box = box.SIMPLE_HEAD
+        peer_table.padding = (0, 0, 0, 1)  # 10 columns in 80 characters
+        peer_table.show_edge = False
+        for row in peer_rows(result):
+            peer_table.add_row(*(escape(cell) for cell in row))
+        console.print(peer_table)
+        for line in peer_notes(result):
+            console.print(line, markup=False)
     return 0
 
 

@@ -13,7 +13,9 @@ where z_B is the base frame's z axis, x_T the tool's approach axis and θ_G the 
 ``locoharv.planning.dual_arm_ik.approach_pitch`` (positive = pointing down, so the angle to z_B
 grows with it: cos ∠ = x_T,z = −sin θ_G). The angle constraint is added only for the left arm
 (``target_pitch`` given). The program is solved from q0 with ``pydrake.solvers.Solve``, which
-picks Drake's default solver for a nonlinear program (SNOPT in the PyPI wheels).
+picks Drake's default solver for a nonlinear program (SNOPT in the PyPI wheels); when it fails,
+:func:`run_drake` restarts it from random configurations within the limits until it succeeds or
+the per-target time budget is spent (the comparison of :mod:`locoharv.experiments.bench_peers`).
 
 Drake is the ``bench`` extra and is imported inside the functions that need it.
 """
@@ -31,39 +33,41 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from locoharv.errors import MissingExtraError
-from locoharv.planning.dual_arm_ik import (
-    ORIENTATION_TOL_RAD,
-    approach_pitch,
-    build_ik,
-    solve_ik,
+from locoharv.experiments.bench_peers import (
+    HIGHER_COST_RAD2,
+    LIMIT_SLACK_RAD,
+    SUCCESS_PITCH_RAD,
+    SUCCESS_POSITION_M,
+    IkCase,
+    IkRun,
+    ik_stats,
 )
-from locoharv.robot import dual_arm_constants as dac
+from locoharv.planning.dual_arm_ik import ORIENTATION_TOL_RAD, approach_pitch
 from locoharv.robot.kinematics import SerialChain, left_arm_chain, right_arm_chain
 
 __all__ = [
+    "HIGHER_COST_RAD2",
+    "LIMIT_SLACK_RAD",
+    "SUCCESS_PITCH_RAD",
+    "SUCCESS_POSITION_M",
     "DrakeChain",
     "build_drake_chain",
     "compare_with_drake",
+    "default_solver",
     "drake_ik_benchmark",
+    "run_drake",
     "sample_reachable_targets",
 ]
 
 FloatArray = NDArray[np.float64]
 
-# Success as the issue counts it: FK of the returned q within 1 mm and 1° of the target.
-SUCCESS_POSITION_M = 1e-3
-SUCCESS_PITCH_RAD = math.radians(1.0)
-# A returned q may sit this far outside a limit and still count as within it [rad]: SNOPT's
-# bound feasibility is about 1e-6.
-LIMIT_SLACK_RAD = 1e-6
-# Cost excess [rad²] that marks another local optimum, not solver noise. (Drake's cost is often
-# *lower* than the exact optimum: it may use the corners of its ±0.1 mm box, which next to a
-# singularity buys a lot, e.g. a 0.05 rad yaw change for a target near the yaw axis.)
-HIGHER_COST_RAD2 = 1e-2
 # Mass [kg] and radius [m] of each link's stand-in inertia: kinematics only, so any small valid
 # spatial inertia does.
 _LINK_MASS_KG = 0.01
 _LINK_RADIUS_M = 0.01
+# The base's z axis and the tool's approach axis, in their own frames.
+_Z_B = np.array([0.0, 0.0, 1.0])
+_X_T = np.array([1.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,6 +181,99 @@ def _pitches(target_pitch: float | ArrayLike | None, n: int) -> FloatArray | Non
     return pitch
 
 
+def _program(
+    pd: Any,
+    drake: DrakeChain,
+    p: FloatArray,
+    pitch: float | None,
+    q_ref: FloatArray,
+    position_tol_m: float,
+    orientation_tol_rad: float,
+) -> tuple[Any, Any]:
+    """Problem (2) for one target in Drake's terms (module docstring): the program and its q."""
+    ik = pd.ik.InverseKinematics(drake.plant, with_joint_limits=True)
+    ik.AddPositionConstraint(
+        drake.tool_frame, np.zeros(3), drake.base_frame, p - position_tol_m, p + position_tol_m
+    )
+    if pitch is not None:
+        angle = math.pi / 2 + pitch
+        ik.AddAngleBetweenVectorsConstraint(
+            drake.base_frame,
+            _Z_B,
+            drake.tool_frame,
+            _X_T,
+            max(0.0, angle - orientation_tol_rad),
+            min(math.pi, angle + orientation_tol_rad),
+        )
+    prog = ik.prog()
+    prog.AddQuadraticErrorCost(np.eye(drake.chain.dof), q_ref, ik.q())
+    return prog, ik.q()
+
+
+def default_solver(drake: DrakeChain) -> str:
+    """The solver ``pydrake.solvers.Solve`` picks for Problem (2) on ``drake`` (SNOPT in the
+    PyPI wheels), by ``ChooseBestSolver`` on a left-arm-like program at the chain's zero pose."""
+    pd = _pydrake()
+    q0 = np.zeros(drake.chain.dof)
+    p = drake.chain.fk(q0)[:3, 3]
+    prog, _ = _program(pd, drake, p, 0.0, q0, 1e-4, ORIENTATION_TOL_RAD)
+    return str(pd.solvers.ChooseBestSolver(prog).name())
+
+
+def run_drake(
+    drake: DrakeChain,
+    case: IkCase,
+    budget_ms: float | None,
+    rng: np.random.Generator,
+    position_tol_m: float = 1e-4,
+    orientation_tol_rad: float = ORIENTATION_TOL_RAD,
+) -> IkRun:
+    """Drake's IK on every target of ``case``, restarting until success or ``budget_ms``.
+
+    Per target the program is built once (reference q0 = the case's start); the first solve
+    starts from q0, each restart from a configuration uniform within the limits drawn from
+    ``rng``, while ``result.is_success()`` is False and less than ``budget_ms`` has passed
+    since the target's build began. The returned q is the last solve's (NaN if it failed).
+
+    Args:
+        drake: the arm rebuilt in Drake (:func:`build_drake_chain`).
+        case: targets and starts.
+        budget_ms: per-target time budget [ms]; None: one solve, no restart.
+        rng: draws the restart configurations.
+        position_tol_m: half-width of the position box given to Drake [m].
+        orientation_tol_rad: half-width of the angle band given to Drake [rad].
+    """
+    pd = _pydrake()
+    chain = drake.chain
+    n = case.n
+    total = np.empty(n)
+    solve = np.empty(n)
+    Q = np.full((n, chain.dof), np.nan)
+    attempts = np.zeros(n, dtype=np.int64)
+    budget_s = -math.inf if budget_ms is None else 1e-3 * budget_ms
+    for k in range(n):
+        q_ref = case.starts[k]
+        t0 = time.perf_counter()
+        prog, q_vars = _program(
+            pd, drake, case.positions[k], case.pitch(k), q_ref, position_tol_m, orientation_tol_rad
+        )
+        guess = q_ref
+        solve_s = 0.0
+        while True:
+            t1 = time.perf_counter()
+            result = pd.solvers.Solve(prog, guess)
+            t2 = time.perf_counter()
+            solve_s += t2 - t1
+            attempts[k] += 1
+            if result.is_success() or t2 - t0 >= budget_s:
+                break
+            guess = rng.uniform(chain.lower, chain.upper)
+        total[k], solve[k] = 1e3 * (time.perf_counter() - t0), 1e3 * solve_s
+        if result.is_success():
+            Q[k] = np.asarray(result.GetSolution(q_vars), dtype=float)
+    return IkRun(total, solve, Q, attempts)
+
+
 def drake_ik_benchmark(
     chain: SerialChain,
     targets: ArrayLike,
@@ -185,6 +282,8 @@ def drake_ik_benchmark(
     position_tol_m: float = 1e-4,
     orientation_tol_rad: float = ORIENTATION_TOL_RAD,
     *,
+    budget_ms: float | None = None,
+    rng: np.random.Generator | None = None,
     return_solutions: bool = False,
 ) -> dict[str, Any]:
     """Time Drake's ``InverseKinematics`` on Problem (2) for each target.
@@ -192,99 +291,63 @@ def drake_ik_benchmark(
     Per target the program is built (``InverseKinematics(plant, with_joint_limits=True)``, the
     position box p_G ± ``position_tol_m``, for the left arm the angle ∠(z_B, x_T) =
     π/2 + θ_G ± ``orientation_tol_rad``, the cost |q − q0|² and the initial guess q0) and solved
-    with ``pydrake.solvers.Solve``. A solve succeeds when ``result.is_success()`` and the
-    analytic FK of the returned q is within 1 mm of the target, its pitch within 1° and q within
-    the limits (to 1e-6 rad).
+    with ``pydrake.solvers.Solve`` (:func:`run_drake`, restarts within ``budget_ms``). A solve
+    succeeds when FK of the returned q is within 1 mm of the target, its pitch within 1° and q
+    within the limits (to 1e-6 rad) (``bench_peers.meets_target``).
 
     Args:
         chain: the arm; targets are in its base frame.
         targets: tool point targets [m], shape ``(n, 3)``.
-        q0: reference configuration and initial guess [rad], shape ``(dof,)``.
+        q0: reference configuration and initial guess [rad], shape ``(dof,)`` for all targets
+            or ``(n, dof)``, one per target.
         target_pitch: approach pitch θ_G [rad] (0 = horizontal, positive = down), one for all
             targets or one per target, shape ``(n,)``; None for position-only targets.
         position_tol_m: half-width of the position box given to Drake [m].
         orientation_tol_rad: half-width of the angle band given to Drake [rad].
+        budget_ms: per-target time budget for restarts [ms]; None: one solve per target.
+        rng: draws the restart configurations (default: seed 0).
         return_solutions: also return the configurations Drake found (``q``) and the time of
             each target (``times_ms``).
 
     Returns:
         ``median_ms`` and ``p95_ms`` (build + solve per target, as a user would call it),
-        ``solve_only_median_ms`` (``Solve`` alone), ``success_rate``, ``solver`` (the solver
-        Drake chose) and ``n_targets``: all JSON-ready. With ``return_solutions``, also ``q``,
-        the returned configurations [rad], shape ``(n, dof)`` (NaN rows where Drake failed).
+        ``solve_only_median_ms`` and ``solve_only_p95_ms`` (``Solve`` alone, all attempts),
+        ``success_rate``, ``attempts_mean``, ``solver`` (the solver Drake chose) and
+        ``n_targets``: all JSON-ready. With ``return_solutions``, also ``q``, the returned
+        configurations [rad], shape ``(n, dof)`` (NaN rows where Drake failed).
 
     Raises:
         MissingExtraError: Drake (the ``bench`` extra) is not installed.
         ValueError: on shapes or a pitch outside [−π/2, π/2].
     """
-    pd = _pydrake()
-
+    _pydrake()  # MissingExtraError before any work
     P = np.asarray(targets, dtype=float).reshape(-1, 3)  # (n, 3)
-    q_ref = np.asarray(q0, dtype=float)
-    if q_ref.shape != (chain.dof,):
-        raise ValueError(f"{chain.name}: q0 must have {chain.dof} values [rad], got {q_ref}")
     n = len(P)
+    starts = np.asarray(q0, dtype=float)
+    if starts.shape == (chain.dof,):
+        starts = np.tile(starts, (n, 1))
+    if starts.shape != (n, chain.dof):
+        raise ValueError(f"{chain.name}: q0 must have shape ({chain.dof},) or ({n}, {chain.dof})")
     pitch = _pitches(target_pitch, n)
     drake = build_drake_chain(chain)
-    z_B = np.array([0.0, 0.0, 1.0])
-    x_T = np.array([1.0, 0.0, 0.0])
-    W = np.eye(chain.dof)
-
-    total_ms = np.empty(n)
-    solve_ms = np.empty(n)
-    Q = np.full((n, chain.dof), np.nan)
-    ok = np.zeros(n, dtype=bool)
-    solver = ""
-    for k in range(n):
-        t0 = time.perf_counter()
-        ik = pd.ik.InverseKinematics(drake.plant, with_joint_limits=True)
-        ik.AddPositionConstraint(
-            drake.tool_frame,
-            np.zeros(3),
-            drake.base_frame,
-            P[k] - position_tol_m,
-            P[k] + position_tol_m,
-        )
-        if pitch is not None:
-            angle = math.pi / 2 + pitch[k]
-            ik.AddAngleBetweenVectorsConstraint(
-                drake.base_frame,
-                z_B,
-                drake.tool_frame,
-                x_T,
-                max(0.0, angle - orientation_tol_rad),
-                min(math.pi, angle + orientation_tol_rad),
-            )
-        prog = ik.prog()
-        prog.AddQuadraticErrorCost(W, q_ref, ik.q())
-        prog.SetInitialGuess(ik.q(), q_ref)
-        t1 = time.perf_counter()
-        result = pd.solvers.Solve(prog)
-        t2 = time.perf_counter()
-        total_ms[k] = 1e3 * (t2 - t0)
-        solve_ms[k] = 1e3 * (t2 - t1)
-        solver = result.get_solver_id().name()
-        if not result.is_success():
-            continue
-        q = np.asarray(result.GetSolution(ik.q()), dtype=float)
-        Q[k] = q
-        X = chain.fk(q)
-        good = float(np.linalg.norm(X[:3, 3] - P[k])) <= SUCCESS_POSITION_M
-        good &= bool(chain.within_limits(q, tol=LIMIT_SLACK_RAD))
-        if pitch is not None:
-            good &= abs(approach_pitch(X[:3, :3]) - pitch[k]) <= SUCCESS_PITCH_RAD
-        ok[k] = good
+    case = IkCase(chain, P, pitch, np.empty((n, 4, 4)), starts, "given")
+    rng = np.random.default_rng(0) if rng is None else rng
+    run = run_drake(drake, case, budget_ms, rng, position_tol_m, orientation_tol_rad)
+    stats = ik_stats([case], [run])
+    solver = default_solver(drake) if n else ""
     out: dict[str, Any] = {
-        "median_ms": float(np.median(total_ms)) if n else math.nan,
-        "p95_ms": float(np.percentile(total_ms, 95)) if n else math.nan,
-        "solve_only_median_ms": float(np.median(solve_ms)) if n else math.nan,
-        "success_rate": float(np.mean(ok)) if n else math.nan,
+        "median_ms": stats.get("build_solve_median_ms", math.nan),
+        "p95_ms": stats.get("build_solve_p95_ms", math.nan),
+        "solve_only_median_ms": stats.get("solve_only_median_ms", math.nan),
+        "solve_only_p95_ms": stats.get("solve_only_p95_ms", math.nan),
+        "success_rate": stats["success_rate"],
+        "attempts_mean": stats.get("attempts_mean", math.nan),
         "solver": solver,
         "n_targets": n,
     }
     if return_solutions:
-        out["q"] = Q
-        out["times_ms"] = np.asarray(total_ms, dtype=float)
+        out["q"] = run.q
+        out["times_ms"] = run.build_solve_ms
     return out
 
 
@@ -308,83 +371,45 @@ def sample_reachable_targets(
     return q, X[:, :3, 3], pitch
 
 
-def _locoharv_ik(
-    chain: SerialChain, targets: FloatArray, q0: FloatArray, pitch: FloatArray | None
-) -> tuple[dict[str, float], FloatArray]:
-    times = np.empty(len(targets))
-    Q = np.full((len(targets), chain.dof), np.nan)
-    ok = np.zeros(len(targets), dtype=bool)
-    for k, p in enumerate(targets):
-        t0 = time.perf_counter()
-        sol = solve_ik(build_ik(chain, p, q0, target_pitch=None if pitch is None else pitch[k]))
-        times[k] = 1e3 * (time.perf_counter() - t0)
-        ok[k] = sol.success
-        if sol.success:
-            Q[k] = sol.q
-    stats = {
-        "median_ms": float(np.median(times)),
-        "p95_ms": float(np.percentile(times, 95)),
-        "success_rate": float(np.mean(ok)),
-    }
-    return stats, Q
+def compare_with_drake(
+    n_targets: int = 1000, seed: int = 0, budget_ms: float | None = None
+) -> dict[str, Any]:
+    """Drake's IK against ``solve_ik`` on the same reachable targets and starts, in one run.
 
-
-def compare_with_drake(n_targets: int = 1000, seed: int = 0) -> dict[str, Any]:
-    """Drake's IK against ``solve_ik`` on the same reachable targets, in one run, per small arm.
-
-    Targets are the FK of configurations uniform within each arm's limits (``seed`` for the
-    first arm, the same generator continued for the second); q0 is the arm's extended pose; the
-    left arm also gets the sampled configuration's approach pitch.
+    Targets are the FK of configurations uniform within each arm's limits (``seed``; no
+    collision check); both solvers start from the shared bent start and from seeded random
+    starts (``bench_peers.make_cases``), Drake restarting within the per-target budget
+    (``bench_peers.compare_ik_peers``). The left arm also gets the sampled approach pitch.
 
     Args:
         n_targets: targets per arm.
-        seed: seed of the target sampler.
+        seed: seed of the target, start and restart samplers.
+        budget_ms: per-target budget [ms]; default ``bench_peers.IK_BUDGET_MS``.
 
     Returns:
-        Per arm (``right_arm``, ``left_arm``): ``ik`` and ``drake_ik`` (``median_ms``,
-        ``p95_ms``, ``success_rate``; Drake's also ``solve_only_median_ms`` and ``solver``),
-        ``speedup_vs_drake`` (Drake's median over ``solve_ik``'s), and ``drake_higher_cost_rate``:
-        the fraction of the targets both solved where Drake's |q − q0|² exceeds ``solve_ik``'s
-        by more than ``HIGHER_COST_RAD2`` (a local optimum on another branch, not the global one).
+        ``compare_ik_peers``'s report with Drake the only peer, plus per start kind
+        ``drake_higher_cost_rate``: the fraction of the targets both solved where Drake's
+        |q − q0|² exceeds ``solve_ik``'s by more than ``HIGHER_COST_RAD2`` (a local optimum on
+        another branch, not the global one), ``n_targets`` and ``seed``.
 
     Raises:
         MissingExtraError: Drake (the ``bench`` extra) is not installed.
     """
+    from locoharv.experiments import bench_peers
+
     _pydrake()
+    budget = bench_peers.IK_BUDGET_MS if budget_ms is None else budget_ms
     rng = np.random.default_rng(seed)
-    report: dict[str, Any] = {}
-    for chain, design, with_pitch in (
-        (right_arm_chain(), dac.RIGHT_ARM, False),
-        (left_arm_chain(), dac.LEFT_ARM, True),
-    ):
-        q0 = np.array(design.extended, dtype=float)
-        _, targets, pitch = sample_reachable_targets(chain, n_targets, rng)
-        pitch_arg = pitch if with_pitch else None
-        warm_pitch = pitch[:2] if with_pitch else None
-        # Warm-up outside the timings: imports, Drake's first program, NumPy caches.
-        drake_ik_benchmark(chain, targets[:2], q0, warm_pitch)
-        _locoharv_ik(chain, targets[:2], q0, warm_pitch)
-        ik, Q_ik = _locoharv_ik(chain, targets, q0, pitch_arg)
-        drake = drake_ik_benchmark(chain, targets, q0, pitch_arg, return_solutions=True)
-        Q_drake = drake.pop("q")
-        both = ~np.isnan(Q_ik[:, 0]) & ~np.isnan(Q_drake[:, 0])
-        cost_ik = np.sum((Q_ik[both] - q0) ** 2, axis=1)
-        cost_drake = np.sum((Q_drake[both] - q0) ** 2, axis=1)
-        report[chain.name] = {
-            "ik": ik,
-            "drake_ik": drake,
-            "speedup_vs_drake": drake["median_ms"] / ik["median_ms"],
-            "drake_higher_cost_rate": float(np.mean(cost_drake > cost_ik + HIGHER_COST_RAD2))
-            if both.any()
-            else math.nan,
-        }
+    per_kind: dict[str, list[IkCase]] = {"bent": [], "random": []}
+    for chain, with_pitch in ((right_arm_chain(), False), (left_arm_chain(), True)):
+        q, _, _ = sample_reachable_targets(chain, n_targets, rng)
+        for kind, case in bench_peers.make_cases(chain, q, with_pitch, rng).items():
+            per_kind[kind].append(case)
+    report = bench_peers.compare_ik_peers(per_kind, ("drake",), budget, seed)
+    drake = report["peers"][0]
+    report["drake_higher_cost_rate"] = {
+        kind: drake[kind]["higher_cost_rate"] for kind in report["start_kinds"] if kind in drake
+    }
     report["n_targets"] = n_targets
     report["seed"] = seed
-    report["drake_version"] = _drake_version()
     return report
-
-
-def _drake_version() -> str:
-    from importlib.metadata import version
-
-    return version("drake")

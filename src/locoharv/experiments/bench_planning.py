@@ -11,18 +11,30 @@ collision-check benchmarks run here). Each reachable target is solved by
 
 A solution counts only if FK of the returned joints meets the target within 1 mm (and 1° of
 approach pitch for the left arm) and lies within the limits.
+
+The same targets then go to the IK peers (:mod:`locoharv.experiments.bench_peers`: Drake's
+``InverseKinematics``, mink, TRAC-IK) and to ``solve_ik`` without the collision check, all from
+a shared bent start and from seeded random starts, with restarts within one per-target budget.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from locoharv.errors import LocoHarvError
+from locoharv.experiments.bench_peers import (
+    IK_BUDGET_MS,
+    PEERS,
+    VAMP_STATUS,
+    IkCase,
+    compare_ik_peers,
+    make_cases,
+)
 from locoharv.experiments.bench_planning_parts import (
     benchmark_collision,
     benchmark_ik,
@@ -57,6 +69,26 @@ def _checker() -> CollisionChecker:
     return checker
 
 
+def _sample(
+    checker: CollisionChecker, arm: str, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``sample_reachable_targets``, with the sampled configurations ``(n, dof)`` [rad] first."""
+    chain = arm_chain(arm)
+    configurations: list[np.ndarray] = []
+    positions: list[np.ndarray] = []
+    pitches: list[float] = []
+    while len(positions) < n:
+        q = rng.uniform(chain.lower, chain.upper)
+        if not checker.is_valid({arm: q}):
+            continue
+        X = chain.fk(q)
+        configurations.append(q)
+        positions.append(X[:3, 3])
+        pitches.append(approach_pitch(X[:3, :3]) if arm == "left_arm" else np.nan)
+    Q = np.array(configurations).reshape(-1, chain.dof)
+    return Q, np.array(positions).reshape(-1, 3), np.array(pitches)
+
+
 def sample_reachable_targets(
     checker: CollisionChecker, arm: str, n: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -66,17 +98,8 @@ def sample_reachable_targets(
         Positions in the mount frame ``(n, 3)`` [m] and approach pitches ``(n,)`` [rad] (NaN
         for the right arm, which controls position only).
     """
-    chain = arm_chain(arm)
-    positions: list[np.ndarray] = []
-    pitches: list[float] = []
-    while len(positions) < n:
-        q = rng.uniform(chain.lower, chain.upper)
-        if not checker.is_valid({arm: q}):
-            continue
-        X = chain.fk(q)
-        positions.append(X[:3, 3])
-        pitches.append(approach_pitch(X[:3, :3]) if arm == "left_arm" else np.nan)
-    return np.array(positions), np.array(pitches)
+    _, positions, pitches = _sample(checker, arm, n, rng)
+    return positions, pitches
 
 
 def _meets(arm: str, q: np.ndarray, target: np.ndarray, pitch: float) -> bool:
@@ -94,21 +117,44 @@ def benchmark_planning(
     nbv_targets: int = 200,
     with_drake: bool = True,
     progress: Callable[[str, float], None] | None = None,
+    peers: Sequence[str] | None = None,
+    ik_budget_ms: float = IK_BUDGET_MS,
 ) -> dict[str, Any]:
     """Run the planning benchmark; see the module docstring.
 
     Args:
         targets: reachable targets in all, split over the two small arms.
-        seed: sampling seed.
+        seed: sampling seed (targets; ``seed + 1`` draws the random starts and the restarts).
         nbv_targets: fruit positions for the NBV benchmark.
-        with_drake: also time Drake's InverseKinematics when pydrake is installed.
+        with_drake: also time Drake's InverseKinematics (a peer) when pydrake is installed.
         progress: ``progress(stage, fraction)`` for a progress bar.
+        peers: IK peers to run, from ``bench_peers.PEERS`` (default all; ``with_drake=False``
+            drops Drake); an empty sequence runs none.
+        ik_budget_ms: per-target time budget of the peers [ms].
+
+    Returns:
+        ``ik``, ``ik_without_collision_check``, ``dual_arm_plan``, ``nbv`` (``median_ms``,
+        ``p95_ms``, ``success_rate``), ``collision_check_us``,
+        ``unreachable_false_success_rate``; with peers, ``peers`` (one entry per peer, see
+        ``bench_peers.compare_ik_peers``), ``peer_problems`` (ours on the peers' problems,
+        the budget, the start kinds and the bent starts) and ``vamp`` (why VAMP is not
+        compared); with Drake run, also ``drake_ik`` (its bent-start numbers),
+        ``speedup_vs_drake`` (its build + solve median over ours, bent start) and
+        ``drake_success_not_better``.
+
+    Raises:
+        ValueError: an unknown peer.
     """
+    chosen = [p for p in (PEERS if peers is None else peers) if with_drake or p != "drake"]
+    unknown = sorted(set(chosen) - set(PEERS))
+    if unknown:
+        raise ValueError(f"unknown peer {unknown[0]!r}; available: {', '.join(PEERS)}")
     rng = np.random.default_rng(seed)
     report = progress or (lambda stage, fraction: None)
     checker = _checker()
     per_arm = {arm: targets // 2 + (targets % 2 if arm == "left_arm" else 0) for arm in SMALL_ARMS}
-    sampled = {arm: sample_reachable_targets(checker, arm, per_arm[arm], rng) for arm in SMALL_ARMS}
+    drawn = {arm: _sample(checker, arm, per_arm[arm], rng) for arm in SMALL_ARMS}
+    sampled = {arm: (positions, pitches) for arm, (_, positions, pitches) in drawn.items()}
 
     ik_times: list[float] = []
     ik_ok = 0
@@ -176,42 +222,46 @@ def benchmark_planning(
         "collision_check_us": collision["median_us"],
         "unreachable_false_success_rate": unreachable["unreachable_false_success_rate"],
     }
-    if with_drake:
-        result.update(_drake_comparison(sampled, result["ik_without_collision_check"]))
+    if chosen:
+        result.update(_peer_comparison(drawn, chosen, ik_budget_ms, seed + 1, report))
     return result
 
 
-def _drake_comparison(
-    sampled: dict[str, tuple[np.ndarray, np.ndarray]], ours: dict[str, float]
+def _peer_comparison(
+    drawn: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+    peers: Sequence[str],
+    budget_ms: float,
+    seed: int,
+    progress: Callable[[str, float], None],
 ) -> dict[str, Any]:
-    """Drake's InverseKinematics (default solver) on the same chains, targets and q⁰."""
-    try:
-        import pydrake  # noqa: F401
-    except ImportError:
-        logger.info("pydrake not installed (the `bench` extra): no Drake comparison")
-        return {}
-    from locoharv.experiments.bench_drake import drake_ik_benchmark
-
-    times: list[np.ndarray] = []
-    successes = 0.0
-    n = 0
-    solver = ""
-    for arm, (positions, pitches) in sampled.items():
-        q0 = np.array((dac.LEFT_ARM if arm == "left_arm" else dac.RIGHT_ARM).extended)
-        pitch = pitches if arm == "left_arm" else None
-        r = drake_ik_benchmark(
-            arm_chain(arm), positions, q0, target_pitch=pitch, return_solutions=True
-        )
-        times.append(r["times_ms"])
-        successes += r["success_rate"] * len(positions)
-        n += len(positions)
-        solver = r["solver"]
-    drake_ms = float(np.median(np.concatenate(times)))
-    drake_success = successes / max(n, 1)
-    # The ratio compares like with like: Drake's program has no collision constraint, so it is
-    # set against Problem (2) solved without the checker, on the same targets, in this run.
-    return {
-        "drake_ik": {"median_ms": drake_ms, "success_rate": drake_success, "solver": solver},
-        "speedup_vs_drake": drake_ms / ours["median_ms"],
-        "drake_success_not_better": drake_success <= ours["success_rate"],
+    """The IK peers on the benchmark's targets (``bench_peers.compare_ik_peers``)."""
+    rng = np.random.default_rng(seed)
+    cases: dict[str, list[IkCase]] = {"bent": [], "random": []}
+    for arm, (q, _, _) in drawn.items():
+        for kind, case in make_cases(arm_chain(arm), q, arm == "left_arm", rng).items():
+            cases[kind].append(case)
+    report = compare_ik_peers(cases, peers, budget_ms, seed, progress)
+    out: dict[str, Any] = {
+        "peers": report["peers"],
+        "peer_problems": {
+            k: report[k] for k in ("ours", "budget_ms", "start_kinds", "bent_starts")
+        },
+        "vamp": VAMP_STATUS,
     }
+    drake = next((p for p in report["peers"] if p["name"] == "drake" and p["available"]), None)
+    if drake is not None:
+        # Like with like: Drake's program has no collision constraint, so it is set against
+        # Problem (2) without the checker, on the same targets and bent start, in this run.
+        bent, ours = drake["bent"], report["ours"]["bent"]
+        out["drake_ik"] = {
+            "median_ms": bent["build_solve_median_ms"],
+            "p95_ms": bent["build_solve_p95_ms"],
+            "solve_only_median_ms": bent["solve_only_median_ms"],
+            "solve_only_p95_ms": bent["solve_only_p95_ms"],
+            "success_rate": bent["success_rate"],
+            "solver": drake["solver"],
+            "version": drake["version"],
+        }
+        out["speedup_vs_drake"] = bent["ratio_build_solve"]
+        out["drake_success_not_better"] = bent["success_rate"] <= ours["success_rate"]
+    return out
