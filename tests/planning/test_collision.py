@@ -339,7 +339,11 @@ def test_an_occupied_voxel_box_blocks_a_configuration(robot_model: mujoco.MjMode
     assert not checker.is_valid(extended)
     pair = checker.first_collision(extended)
     assert pair is not None and pair[0] in PINCHER_BODIES and pair[1] == "occupancy"
-    assert "occupied voxel" in checker.explain(extended)
+    message = checker.explain(extended)
+    assert "occupied voxel at [" in message and "probe" in message
+    # It names where: the probe it gives lies in the box (within a probe's reach of it).
+    where = np.array(message.split("at [", 1)[1].split("]", 1)[0].split(", "), dtype=float)
+    assert np.all(where >= pad - 0.03) and np.all(where <= pad + 0.03), (where, pad)
     assert checker.is_valid({"left_arm": dac.LEFT_ARM.folded})  # folded away from it
     assert ready_checker(robot_model).is_valid(extended)  # no map, no hit
 

@@ -504,12 +504,14 @@ class CollisionChecker:
         self, q_by_arm: Mapping[str, ArrayLike] | None = None, moving_only: bool = False
     ) -> str:
         """A message naming every collision, e.g. ``"left_arm_link3 (left_arm_link3_geom) hits
-        tree0 (tree0_branch2) by 12.0 mm"``; empty when valid (``moving_only`` as in
-        :meth:`is_valid`)."""
+        tree0 (tree0_branch2) by 12.0 mm"``, or for the occupancy map ``"left_arm_link3 hits an
+        occupied voxel at [x, y, z] m, 3 probes"`` (the first probe hit, in the world frame);
+        empty when valid (``moving_only`` as in :meth:`is_valid`)."""
         parts = []
         for body1, body2, geom1, geom2, depth in self._details(q_by_arm, moving_only):
             if body2 == OCCUPANCY_NAME:
-                parts.append(f"{body1} hits an occupied voxel")
+                # geom2 holds where: the first hit probe (world frame) and the probes hit.
+                parts.append(f"{body1} hits an occupied voxel {geom2}")
             else:
                 parts.append(f"{body1} ({geom1}) hits {body2} ({geom2}) by {depth * 1e3:.1f} mm")
         return "; ".join(parts)
@@ -542,6 +544,15 @@ class CollisionChecker:
                 seen.add((b1, b2))
                 out.append((b1, b2, m.geom(g1).name, m.geom(g2).name, float(-dist)))
         hits = self._occupied_probes(moved)
-        for b in dict.fromkeys(self._probes.body[hits].tolist()):
-            out.append((self._body_names[b], OCCUPANCY_NAME, "", "", math.nan))
+        if hits.any():
+            points = self._probes.world(self.data)
+            bodies = self._probes.body
+            for b in dict.fromkeys(bodies[hits].tolist()):
+                mine = hits & (bodies == b)
+                where = np.round(points[np.flatnonzero(mine)[0]], 3).tolist()
+                n = int(mine.sum())
+                probes = f"{n} probe{'s' if n > 1 else ''}"
+                out.append(
+                    (self._body_names[b], OCCUPANCY_NAME, "", f"at {where} m, {probes}", math.nan)
+                )
         return out
