@@ -179,6 +179,35 @@ def test_left_arm_into_the_mount_or_forearm_is_invalid_and_named(
     assert checker.is_valid({"left_arm": q})
 
 
+def test_arms_apart_counts_only_the_arms_meeting_each_other(robot_model: mujoco.MjModel) -> None:
+    checker = ready_checker(robot_model)
+    rng = np.random.default_rng(4)
+    limits = {
+        "left_arm": (np.array(dac.LEFT_ARM.lower), np.array(dac.LEFT_ARM.upper)),
+        "right_arm": (np.array(dac.RIGHT_ARM.lower), np.array(dac.RIGHT_ARM.upper)),
+    }
+    meet = alone = None
+    for _ in range(4000):
+        q = {arm: rng.uniform(lo, hi) for arm, (lo, hi) in limits.items()}
+        pairs = checker.contacts(q)
+        sides = [{a.split("_")[0], b.split("_")[0]} for a, b in pairs]
+        between = [s for s in sides if s == {"left", "right"}]
+        if between and meet is None:
+            meet = q
+        if pairs and not between and alone is None:
+            alone = q
+        if meet is not None and alone is not None:
+            break
+    assert meet is not None and alone is not None
+    assert not checker.arms_apart(meet)
+    # Colliding, but not with each other (an arm into the mount, the Spot arm, the body).
+    assert not checker.is_valid(alone) and checker.arms_apart(alone)
+    extended = {"left_arm": dac.LEFT_ARM.extended, "right_arm": dac.RIGHT_ARM.extended}
+    assert checker.arms_apart(extended)
+    with pytest.raises(ValueError, match="two arms"):
+        checker.arms_apart({"left_arm": dac.LEFT_ARM.extended})
+
+
 def test_overrides_leave_the_current_state_alone(robot_model: mujoco.MjModel) -> None:
     checker = ready_checker(robot_model)
     before = checker.qpos

@@ -433,6 +433,27 @@ class CollisionChecker:
             return False
         return self._occupancy is None or not self._occupied_probes(moved).any()
 
+    def arms_apart(self, q_by_arm: Mapping[str, ArrayLike]) -> bool:
+        """Whether the arms in ``q_by_arm`` (two or more), each at its joints [rad], keep clear
+        of one another: only contacts between bodies two different arms move count, with the
+        checker's clearance and allowed-collision matrix. Each arm's collisions with the rest
+        of the robot, the environment and the map are its own :meth:`is_valid`; this is the
+        check two motions run together add (``planning.sequence.pair_keeps_apart``)."""
+        arms = list(q_by_arm)
+        if len(arms) < 2:
+            raise ValueError(f"arms_apart needs two arms or more, got {arms}")
+        self._evaluate(q_by_arm)
+        idx = self._colliding_contacts()
+        if not idx.size:
+            return True
+        body = self._geom_body[self.data.contact.geom[idx]]
+        for i, a in enumerate(arms):
+            for b in arms[i + 1 :]:
+                ma, mb = self._arm_moves[a], self._arm_moves[b]
+                if np.any((ma[body[:, 0]] & mb[body[:, 1]]) | (mb[body[:, 0]] & ma[body[:, 1]])):
+                    return False
+        return True
+
     def arm_validity(self, arm: str) -> Callable[[np.ndarray], bool]:
         """``is_valid(q)`` for ``arm``'s joints [rad], every other joint at the current state
         (for ``solve_ik`` and OMPL); only collisions of the bodies ``arm`` moves count."""

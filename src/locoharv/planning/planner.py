@@ -332,7 +332,9 @@ class TriManualPlanner:
             for name in allow:
                 acm = AllowedCollisions(acm.pairs | grasp_acm[name].pairs)
             self._checker.set_acm(acm)
-            return lambda q_by_arm: self._checker.is_valid(q_by_arm, moving_only=True)
+            # Each path was checked against everything else on its own; together, the arms
+            # may only meet each other.
+            return self._checker.arms_apart
 
         # The cage moves open (fingers splayed) in every arm step up to the encircle; it is
         # checked so (splayed fingers reach wider than straight ones).
