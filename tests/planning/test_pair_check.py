@@ -61,4 +61,5 @@ def test_the_sequence_pairs_the_unfold_and_the_fold() -> None:
     for name in paired:
         before = HARVEST_SEQUENCE[names.index(name) - 1]
         assert before.arm is not None and before.arm != HARVEST_SEQUENCE[names.index(name)].arm
-    assert {s.name for s in HARVEST_SEQUENCE if s.precise} == {"left_to_peduncle", "right_encircle"}
+    precise = {s.name for s in HARVEST_SEQUENCE if s.precise}
+    assert precise == {"left_pregrasp", "left_to_peduncle", "right_pre_encircle", "right_encircle"}

@@ -50,9 +50,10 @@ class Step:
         carrying: an arm motion with the detached fruit in the cage: it runs at
             ``SequenceConfig.carry_speed_fraction`` of the servos' speed.
         precise: an arm motion whose end must be exact (the jaws around the stem, the cage
-            around the fruit): the executor removes the servos' steady-state sag there with
-            correction moves. Elsewhere (free-space moves) it measures the sag and feeds it
-            into the next motion without stopping to correct it
+            around the fruit, and the pre-grasp and the cage's start below the fruit, where the
+            straight last approaches begin): the executor removes the servos' steady-state sag
+            there with correction moves. Elsewhere (free-space moves) it measures the sag and
+            feeds it into the next motion without stopping to correct it
             (``mission.execution.follow_with_correction``).
         with_previous: an arm motion that may start together with the step before it (the
             other arm's motion): the planner runs the two at once when their time-aligned
@@ -86,7 +87,9 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
     Step("open_cage", end_effector="cage", value=0.0, concurrent=True),
     Step("unfold_left", arm="left_arm", target="extended"),
     Step("unfold_right", arm="right_arm", target="extended", with_previous=True),
-    Step("left_pregrasp", arm="left_arm", target="pregrasp"),
+    # The pre-grasp and the cage's start below the fruit are where the straight last approaches
+    # begin: exact, as the approaches' ends are.
+    Step("left_pregrasp", arm="left_arm", target="pregrasp", precise=True),
     Step(
         "left_to_peduncle",
         arm="left_arm",
@@ -101,6 +104,7 @@ HARVEST_SEQUENCE: tuple[Step, ...] = (
         arm="right_arm",
         target="pre_encircle",
         allow=_PINCHED,
+        precise=True,
     ),
     Step(
         "right_encircle",
