@@ -58,9 +58,10 @@ def run(ctx: MissionContext) -> Transition:
         paths=[view_tool_path(view.scene, view, ctx.spec).to_dict()],
     )
     start_time = robot.time()
-    # The view need not be exact (the camera's pose is measured, and the harvest is planned
-    # in the mount frame of the measured Spot arm): corrected only on the sequential schedule.
-    ctx.follow("spot_arm", view.trajectory, "view", precise=c.schedule == "sequential")
+    # The view is exact on either schedule: it puts the fruit at the small arms' ideal target
+    # in the mount frame, and their common workspace is a few centimetres deep. (Uncorrected,
+    # the Spot arm settles about 1° short: 2 cm at the mount.)
+    ctx.follow("spot_arm", view.trajectory, "view")
     # The move's timing, for the cycle's bound (experiments.cycle_bound), as a step's entry.
     ctx.emit(
         "view_reached",
