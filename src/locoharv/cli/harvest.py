@@ -12,11 +12,24 @@ from typing import Any
 from locoharv.cli import common
 from locoharv.errors import ConfigError
 
-__all__ = ["METHOD_CHOICES", "add_parser", "cmd_harvest", "cmd_harvest_hardware"]
+__all__ = [
+    "FRUITS_CHOICES",
+    "METHOD_CHOICES",
+    "ORDER_CHOICES",
+    "add_parser",
+    "cmd_harvest",
+    "cmd_harvest_hardware",
+]
 
 # The harvesting methods (``mission.config.METHODS``, which the parser cannot import: the
 # mission package loads the planner): this project's, and the paper's own.
 METHOD_CHOICES = ("locoharv", "paper")
+# What a trial harvests (``experiments.trial.FRUITS_CHOICES``): the fruit the operator chose,
+# or the tree and then the row (``mission.row``).
+FRUITS_CHOICES = ("one", "all")
+# The order of a stance's targets (``MissionConfig.order``) the command offers: nearest the
+# base, or lowest first (docs/mission.md, "A whole tree, then the row", says why).
+ORDER_CHOICES = ("nearest", "lowest")
 
 
 def add_parser(subparsers: common.Subparsers) -> None:
@@ -47,12 +60,63 @@ def add_parser(subparsers: common.Subparsers) -> None:
         "centroid and OBB axis, the ideal-pose gate alone, none of the rest, a single attempt; "
         "docs/mission.md, Methods)",
     )
+    _add_fruits_options(p)
     common.add_detector_model_option(p)
     common.add_set_option(p, "for every trial")
     common.add_run_options(p)
     _add_recording_options(p)
     _add_hardware_options(p)
     p.set_defaults(func=cmd_harvest)
+
+
+def _add_fruits_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--fruits",
+        choices=FRUITS_CHOICES,
+        default="one",
+        help="one: the fruit the operator chooses (the paper's trial); all: every fruit the "
+        "robot can see and reach from each stance, then the operator moves along the row "
+        "(summary: fruit_per_hour, pick_efficiency, collateral_per_fruit, time_split_s)",
+    )
+    p.add_argument(
+        "--order",
+        choices=ORDER_CHOICES,
+        default="nearest",
+        help="--fruits all: the order of a stance's targets after the operator's choice: "
+        "nearest the base, or lowest first (the cage rises from below, so a lower fruit is "
+        "out of its way before it goes for a higher one)",
+    )
+    p.add_argument(
+        "--max-stances",
+        type=common.positive_int,
+        default=None,
+        metavar="N",
+        help="--fruits all: stances (the operator's looks) per trial, at most (default 12)",
+    )
+
+
+def _check_fruits(args: argparse.Namespace) -> None:
+    """``--order`` and ``--max-stances`` belong to ``--fruits all``, in the twin."""
+    if args.fruits == "one":
+        if args.order != "nearest":
+            raise ConfigError(
+                f"--order {args.order} orders a stance's several targets: it needs --fruits all"
+            )
+        if args.max_stances is not None:
+            raise ConfigError("--max-stances bounds the walk along the row: it needs --fruits all")
+    elif args.backend != "sim":
+        raise ConfigError("--fruits all runs in the twin only (--backend sim)")
+
+
+def _fruits_config(config: Any, args: argparse.Namespace) -> Any:
+    """``config`` with ``--fruits``, ``--order`` and ``--max-stances`` (unchanged for one)."""
+    if args.fruits == "one":
+        return config
+    row = config.row
+    if args.max_stances is not None:
+        row = dataclasses.replace(row, max_stances=args.max_stances)
+    mission = dataclasses.replace(config.mission, order=args.order)
+    return dataclasses.replace(config, fruits="all", row=row, mission=mission)
 
 
 def _add_recording_options(p: argparse.ArgumentParser) -> None:
@@ -125,6 +189,7 @@ def _print_harvest(console: Any, summary: Any, out: Path) -> None:
         table.add_row("real-time factor", f"{summary['real_time_factor']:.2f}x")
     if summary.get("trials_per_cpu_hour") is not None:
         table.add_row("trials per CPU-hour", f"{summary['trials_per_cpu_hour']:.0f}")
+    _fruit_rows(table, summary)
     # Trials run again because their worker process died (experiments.harvest.TRIAL_RERUNS);
     # a summary written before the count existed has none.
     table.add_row("re-runs after a lost worker", str(summary.get("reruns", 0)))
@@ -134,6 +199,26 @@ def _print_harvest(console: Any, summary: Any, out: Path) -> None:
         sha = detector["sha256"]
         console.print(f"detector: {detector['model']}" + (f" (sha256 {sha[:12]})" if sha else ""))
     console.print(f"wrote {out / 'summary.json'}, {out / 'report.html'}, trials/ and episodes/")
+
+
+def _fruit_rows(table: Any, summary: Any) -> None:
+    """The productivity rows (``experiments.productivity``), where the summary has them."""
+    per_hour = summary.get("fruit_per_hour")
+    if per_hour is None:
+        return
+    table.add_row("fruit per hour (simulated time)", f"{per_hour:.0f}")
+    efficiency = summary.get("pick_efficiency") or {}
+    if efficiency.get("reachable") is not None:
+        table.add_row(
+            "pick efficiency: of reachable / of all",
+            f"{efficiency['reachable']:.2f} / {efficiency['all']:.2f}",
+        )
+    damage = summary.get("collateral_per_fruit")
+    if damage is not None:
+        table.add_row("fruit damaged per fruit harvested", f"{damage:.3f}")
+    split = summary.get("time_split_s")
+    if split:
+        table.add_row("time: " + " / ".join(split), " / ".join(f"{v:.0f}" for v in split.values()))
 
 
 def _interrupted(console: Any, out: Path) -> int:
@@ -157,6 +242,7 @@ def cmd_harvest(args: argparse.Namespace) -> int:
             "--live serves the twin's trials run in this process: --backend sim, --workers 1, "
             "--executor process"
         )
+    _check_fruits(args)
     if args.backend == "hardware":
         if args.method != "locoharv":
             raise ConfigError(
@@ -181,6 +267,7 @@ def cmd_harvest(args: argparse.Namespace) -> int:
     if args.method != "locoharv":  # TrialConfig's default otherwise
         options["method"] = args.method
     config = trial_config(args.scene, args.perception, args.attempts, overrides, **options)
+    config = _fruits_config(config, args)
     if args.capture_hz is not None:
         config = dataclasses.replace(config, capture_hz=args.capture_hz)
     console = common.rich_console()
@@ -193,6 +280,8 @@ def cmd_harvest(args: argparse.Namespace) -> int:
             console.print(f"live view: open {view.url} in Foxglove (Foxglove WebSocket)")
             kwargs.update(workers=1, trial_fn=live_trial(view))
         label = f"{args.scene} / {args.perception} / {args.method}"
+        if args.fruits == "all":
+            label += f" / all fruit, {args.order} first"
         return _run_trials(console, config, args, out, label, kwargs)
 
 

@@ -228,7 +228,11 @@ def summarize(
     ``cpu_time_s`` is the trials' CPU time summed (``TrialResult.cpu_time_s``) and
     ``trials_per_cpu_hour`` is 3600 times the trials that report a CPU time over their sum (a
     trial whose worker died, or a result written before CPU time was kept, reports none and
-    counts in neither). Quantities without data (no trial, no success) are None.
+    counts in neither). ``fruit_per_hour``, ``pick_efficiency`` (``reachable``, ``all``),
+    ``collateral_per_fruit``, ``time_split_s`` and ``fruit_harvested`` are the run's
+    productivity (``experiments.productivity``; a single-fruit trial harvests one fruit when it
+    succeeds, and reports no reachable fruit). Quantities without data (no trial, no success)
+    are None.
 
     Args:
         results: finished trials (JSON form).
@@ -236,6 +240,7 @@ def summarize(
         trials_planned: the number of trials the run asked for.
     """
     # Imported here: the runner's module stays light for the CLI (scoring pulls in the twin).
+    from locoharv.experiments.productivity import productivity
     from locoharv.experiments.scoring import collateral_totals, detach_mode_counts
 
     rows = sorted(results, key=lambda r: int(r["trial"]))
@@ -279,6 +284,7 @@ def summarize(
         "cpu_time_s": cpu_s if cpu else None,
         "trials_per_cpu_hour": _SECONDS_PER_HOUR * len(cpu) / cpu_s if cpu_s > 0 else None,
         "reruns": sum(int(r.get("reruns", 0)) for r in rows),
+        **productivity(rows),
         "trials_planned": trials_planned,
         "complete": n >= trials_planned,
         "config": dict(config),

@@ -256,6 +256,48 @@ def _summary_table(summary: Mapping[str, Any]) -> str:
     return f"<table>{body}</table>"
 
 
+def _productivity_table(summary: Mapping[str, Any], results: Sequence[Mapping[str, Any]]) -> str:
+    """Fruit per hour, pick efficiency, damage per fruit and the time split
+    (``experiments.productivity``), and each row trial's fruit; empty for a summary without
+    them."""
+    if summary.get("fruit_per_hour") is None:
+        return ""
+    efficiency = summary.get("pick_efficiency") or {}
+    split = summary.get("time_split_s") or {}
+    total = sum(float(v) for v in split.values()) or 1.0
+    rows = [
+        ("fruit harvested", str(summary.get("fruit_harvested"))),
+        (
+            "fruit per hour (simulated time, walking included)",
+            _fmt(summary["fruit_per_hour"], ".0f"),
+        ),
+        (
+            "pick efficiency: of reachable / of all fruit",
+            f"{_fmt(efficiency.get('reachable'))} / {_fmt(efficiency.get('all'))}",
+        ),
+        ("fruit damaged per fruit harvested", _fmt(summary.get("collateral_per_fruit"), ".3f")),
+    ]
+    rows += [
+        (f"time: {k} [s]", f"{_fmt(v, '.1f')} ({_fmt(100 * float(v) / total, '.0f')} %)")
+        for k, v in split.items()
+    ]
+    body = "".join(f"<tr><td>{k}</td><td>{html.escape(v)}</td></tr>" for k, v in rows)
+    per_trial = [
+        f"<tr><td>{r['trial']}</td><td>{r['harvested']}</td><td>{r.get('reachable')}</td>"
+        f"<td>{r.get('fruit_total')}</td><td>{r.get('stances')}</td>"
+        f"<td>{html.escape(', '.join(str(f['outcome']) for f in r.get('fruit_outcomes') or ()))}"
+        "</td></tr>"
+        for r in results
+        if r.get("harvested") is not None
+    ]
+    head = (
+        "<tr><th>trial</th><th>harvested</th><th>reachable</th><th>fruit</th>"
+        "<th>stances</th><th>each fruit tried</th></tr>"
+    )
+    trials = f"<table>{head}{''.join(per_trial)}</table>" if per_trial else ""
+    return f"<table>{body}</table>{trials}"
+
+
 def _bound_table(results: Sequence[Mapping[str, Any]]) -> str:
     """Per step of the successful trials' cycles (in the order they ran), the medians of the
     planned, least (``bound_s``) and executed times and of the gap executed − bound [s]."""
@@ -402,6 +444,8 @@ def build_report(summary: Mapping[str, Any], results: Sequence[Mapping[str, Any]
         _summary_table(summary),
         "<h2>Outcomes</h2>",
         _outcome_table(summary),
+        "<h2>Fruit per hour, pick efficiency and where the time went</h2>",
+        _productivity_table(summary, results),
         "<h2>Detach modes and collateral damage</h2>",
         _damage_table(summary),
         _img(summary_figure(summary, results), "outcomes and cycle times"),

@@ -36,6 +36,8 @@ __all__ = [
     "collateral_totals",
     "detach_mode_counts",
     "lenient_outcome",
+    "row_collateral",
+    "row_fruit_events",
     "strict_outcome",
 ]
 
@@ -189,6 +191,54 @@ def _fate(mission: Outcome, off: bool, in_cage: bool, twisted: bool) -> Outcome:
     if twisted and not off:
         return Outcome.DETACH_FAILURE
     return mission
+
+
+# ------------------------------------------------------------------- a row of fruit
+# A fruit's own attempts in a trial that harvests many (``harvest --fruits all``): robot-time
+# windows (start, end) [s] of the attempts the arms made at it, by fruit index.
+Windows: TypeAlias = Mapping[int, Sequence[tuple[float, float]]]
+
+
+def _during(time: float, windows: Sequence[tuple[float, float]]) -> bool:
+    return any(start <= time <= end for start, end in windows)
+
+
+def _own(event: Any, windows: Windows) -> bool:
+    """Whether ``event`` broke a weld of a fruit during one of that fruit's own attempts."""
+    return _during(float(event.time), windows.get(int(event.fruit), ()))
+
+
+def row_collateral(events: Iterable[Any], windows: Windows) -> dict[str, int]:
+    """The damage of a trial that harvests many fruit (``experiments.trial_row``): a weld that
+    broke outside its own fruit's attempts, counted as :func:`collateral_counts` counts
+    (``fruit_detached``, ``peduncles_broken``). A fruit harvested earlier in the trial is no
+    collateral (its detachment fell in its own attempt), a neighbour torn off is, and so is a
+    fruit tried and left on its stem that a later harvest tore off.
+
+    Args:
+        events: the trial's :class:`~locoharv.sim.fruit.DetachEvent` (``fruit``, ``kind``,
+            ``time`` [s]).
+        windows: each fruit's own attempts, (start, end) in robot time [s].
+    """
+    counts = {"fruit_detached": 0, "peduncles_broken": 0}
+    for e in events:
+        if _own(e, windows):
+            continue
+        key = "fruit_detached" if FruitState(e.kind) is FruitState.DETACHED else "peduncles_broken"
+        counts[key] += 1
+    return counts
+
+
+def row_fruit_events(events: Iterable[Any], fruit: int, windows: Windows) -> list[Any]:
+    """What the strict rules judge ``fruit`` by in a row trial: its own welds broken during
+    its own attempts, and the other fruit's broken during those attempts outside their own
+    (collateral of this harvest, which makes it ``collateral_damage``)."""
+    mine = windows.get(fruit, ())
+    return [
+        e
+        for e in events
+        if _during(float(e.time), mine) and (int(e.fruit) == fruit or not _own(e, windows))
+    ]
 
 
 # ------------------------------------------------------------------------- over a run

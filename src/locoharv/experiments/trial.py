@@ -16,7 +16,9 @@
    perception the operator, mission, planner and perception see the twin only through the
    robot's sensors (``station.firewall``; ``world``);
 4. the mission (``mission.state_machine``) harvests one target, by this project's method or
-   the paper's (``method``: ``mission.config.method_config``);
+   the paper's (``method``: ``mission.config.method_config``); with ``fruits="all"`` it runs
+   stance after stance along the row instead (``mission.row``), scored fruit by fruit
+   (``experiments.trial_row``);
 5. the twin's truth decides the outcome (``experiments.scoring``): the detachment monitor's
    events (which fruit, which weld, which load broke it) and where the fruit ended up, by the
    strict rules (``outcome``) and by the lenient ones before them (``outcome_lenient``).
@@ -42,6 +44,7 @@ import numpy as np
 
 from locoharv.errors import ConfigError, UnknownNameError
 from locoharv.experiments.cycle_bound import last_attempt_cycle_fields
+from locoharv.experiments.productivity import time_split
 from locoharv.experiments.scoring import (
     IN_CAGE_DISTANCE_M,
     cage_contains,
@@ -51,15 +54,16 @@ from locoharv.experiments.scoring import (
 )
 from locoharv.mission.config import METHODS, MissionConfig, method_config
 from locoharv.mission.outcomes import Outcome
+from locoharv.mission.row import RowConfig
 from locoharv.mission.states import MissionResult, MissionState
 from locoharv.planning.planner import PlannerConfig, TriManualPlanner
 from locoharv.planning.sequence import HARVEST_PHASE
 from locoharv.robot.spec import LOCOHARV3
 from locoharv.sim.backend import SimRobot
 from locoharv.sim.fruit import FruitHandle, fruit_center_and_axis
-from locoharv.sim.scene import load_scene
+from locoharv.sim.scene import SceneConfig, load_scene
 from locoharv.sim.simulator import Simulator
-from locoharv.sim.world import build_world
+from locoharv.sim.world import World, build_world
 from locoharv.station.recorder import TrialRecorder, TrialRecording
 from locoharv.station.station import (
     Station,
@@ -88,6 +92,7 @@ truth_outcome = lenient_outcome
 logger = logging.getLogger(__name__)
 
 PERCEPTION_CHOICES = ("mocap", "camera")  # the twin's (station.PERCEPTION_CHOICES has more)
+FRUITS_CHOICES = ("one", "all")  # TrialConfig.fruits
 
 
 @dataclass(frozen=True)
@@ -125,6 +130,11 @@ class TrialConfig:
         capture_hz: the recorder's camera frames and LiDAR scans for the episode, at every
             mission state change and at this rate between [Hz]; None: none
             (``station.recorder``; docs/recording.md has the cost).
+        fruits: ``one`` (the mission harvests the fruit the operator chose, at most
+            ``mission.max_fruits`` = 1) or ``all`` (the tree, then the row: every fruit the
+            robot can see and reach, ``mission.row``, scored fruit by fruit in
+            ``experiments.trial_row``; scenes the robot walks in).
+        row: how ``all`` walks the row (stances, targets per stance; ``mission.row.RowConfig``).
     """
 
     scene: str = "lab"
@@ -142,8 +152,12 @@ class TrialConfig:
     world: Literal["twin", "sensed"] | None = None
     look_at_B_m: tuple[float, float, float] = (3.0, 0.0, 0.7)
     capture_hz: float | None = None
+    fruits: Literal["one", "all"] = "one"
+    row: RowConfig = field(default_factory=RowConfig)
 
     def __post_init__(self) -> None:
+        if self.fruits not in FRUITS_CHOICES:
+            raise UnknownNameError("fruits", self.fruits, FRUITS_CHOICES)
         if self.perception not in PERCEPTION_CHOICES:
             raise UnknownNameError("perception", self.perception, PERCEPTION_CHOICES)
         if self.world is None:
@@ -204,6 +218,12 @@ class TrialResult:
         cpu_time_s: CPU time the trial's process spent on it, every thread (rendering,
             physics, planning), from ``time.process_time`` [s]; processes it started are not
             counted (the twin's trial starts none).
+        time_split_s: the trial's simulated time by activity (``walk``, ``view``,
+            ``perceive``, ``plan``, ``arms``, ``other``; ``experiments.productivity``) [s].
+        row: with ``fruits="all"``, the row's scoring (``experiments.trial_row``):
+            ``fruit_outcomes`` (each fruit tried), ``harvested``, ``reachable``,
+            ``fruit_total``, ``stances``, ``looks``, ``order``; None for a single fruit. Its
+            keys join the JSON form's top level.
     """
 
     trial: int
@@ -234,6 +254,8 @@ class TrialResult:
     cycle_bound_s: float | None = None
     cycle_over_bound: float | None = None
     cpu_time_s: float | None = None
+    time_split_s: dict[str, float] | None = None
+    row: dict[str, Any] | None = None
 
     def to_dict(self, recording: bool = True) -> dict[str, Any]:
         """JSON-ready dictionary, with the recording unless ``recording`` is False."""
@@ -264,8 +286,11 @@ class TrialResult:
             "peak_torsion_nm": self.peak_torsion_nm,
             "prompts": self.prompts,
             "timing": self.timing,
+            "time_split_s": self.time_split_s,
             "log": self.log,
         }
+        if self.row is not None:
+            out.update(self.row)
         if recording:
             out["recording"] = self.recording.to_dict()
         return out
@@ -301,52 +326,13 @@ def run_trial(
     Returns:
         The outcome by truth and by the mission, timing, log and recording.
     """
-    wall0 = time.perf_counter()
-    cpu0 = time.process_time()  # this process's CPU, all threads [s]
-    world_seed, sequence = trial_seeds(seed, trial)
-    robot_seq, mocap_seq, operator_seq, _ = sequence.spawn(4)
-    scene = load_scene(config.scene, dict(config.overrides) if config.overrides else None)
-    world = build_world(scene, world_seed)
-    if not world.fruits:
-        raise ValueError(f"scene {config.scene!r} (world seed {world_seed}) has no fruit")
-    sim = Simulator(world)
-    recorder = TrialRecorder(sim, world.fruits[0], config.record_rate_hz, config.capture_hz)
-    robot = SimRobot(sim, np.random.default_rng(robot_seq))
-    # The odometry's last update, read without integrating (station.recorder).
-    recorder.follow_odometry(lambda: robot.X_odom_W)
-    sim.step(config.settle_s)
-    # The recorder (truth) follows the fruit an operator would likely choose; the scoring
-    # judges the fruit the mission went for.
-    target_index = choose_target(world, sim)
-    recorder.retarget(world.fruits[target_index])
+    if config.fruits == "all":
+        from locoharv.experiments.trial_row import run_row_trial
 
-    backend = TwinBackend(sim, robot, mocap_seq, operator_seq)
-    backend.associate.record()  # the scorer finds the fruit where it hung when estimated
-    mission_config = replace(
-        method_config(config.method, config.mission),
-        attempts_per_fruit=config.attempts,
-        max_fruits=1,
-    )
-    if scene.approach == "walk":
-        # No target is given: the operator looks, chooses and walks (mission APPROACH).
-        mission_config = replace(
-            mission_config,
-            look_at_B_m=config.look_at_B_m,
-            standoff_fruit_B_m=(config.standoff_m, 0.0),
-        )
-    station_config = StationConfig(
-        perception=config.perception,
-        mission=mission_config,
-        planner=config.planner,
-        detector_model=config.detector_model,
-        reposition_error_m=config.reposition_error_m,
-        world=config.world,
-    )
-    detector = detector_identity(config.detector_model) if config.perception == "camera" else None
-    # The twin world plans on the twin's model; the sensed one on the robot's own (the station
-    # builds that planner).
-    planner = TriManualPlanner(world.model, config.planner) if config.world == "twin" else None
-    station = build_station(station_config, backend, planner=planner)
+        return run_row_trial(config, seed, trial, observe=observe, on_sample=on_sample)
+    t = set_up(config, seed, trial)
+    wall0, cpu0, sim, world, robot = t.wall0, t.cpu0, t.sim, t.world, t.robot
+    recorder, backend, station, target_index = t.recorder, t.backend, t.station, t.target_index
     if observe is not None:
         observe(station, sim)
     mission = station.mission
@@ -408,7 +394,7 @@ def run_trial(
     return TrialResult(
         trial=trial,
         seed=seed,
-        world_seed=world_seed,
+        world_seed=t.world_seed,
         scene=config.scene,
         perception=config.perception,
         method=config.method,
@@ -428,13 +414,99 @@ def run_trial(
         success_lenient=lenient is Outcome.SUCCESS,
         collateral=collateral_counts(sim.events, chosen),
         cage=cage,
-        detector=detector,
+        detector=t.detector,
         peak_torsion_nm=None if chosen is None else sim.detachment.peak_loads(chosen)[0],
         timing=timing["timing"],
         cycle_bound_s=timing["cycle_bound_s"],
         cycle_over_bound=timing["cycle_over_bound"],
         cpu_time_s=cpu,
+        time_split_s=time_split(log, sim.time),
     )
+
+
+@dataclass
+class TrialSetUp:
+    """A trial's world, twin, robot, recorder and station, ready for the mission
+    (:func:`set_up`; shared by :func:`run_trial` and ``experiments.trial_row``).
+
+    Attributes:
+        wall0, cpu0: ``time.perf_counter`` and ``time.process_time`` at the start [s].
+        world_seed: the world's seed.
+        scene: the scene loaded.
+        world, sim, robot, recorder, backend, station: the trial's parts.
+        detector: the camera perception's detector record, or None.
+        target_index: the fruit the recorder follows (an operator's likely choice).
+        mission_config: the mission's settings the station was built with.
+    """
+
+    wall0: float
+    cpu0: float
+    world_seed: int
+    scene: SceneConfig
+    world: World
+    sim: Simulator
+    robot: SimRobot
+    recorder: TrialRecorder
+    backend: TwinBackend
+    station: Station
+    detector: dict[str, str | None] | None
+    target_index: int
+    mission_config: MissionConfig
+
+
+def set_up(config: TrialConfig, seed: int, trial: int) -> TrialSetUp:
+    """Steps 1-3 of the module docstring: the world, the twin, the robot, the recorder and
+    the station for ``(config, seed, trial)``; the mission not yet run."""
+    wall0 = time.perf_counter()
+    cpu0 = time.process_time()  # this process's CPU, all threads [s]
+    world_seed, sequence = trial_seeds(seed, trial)
+    robot_seq, mocap_seq, operator_seq, _ = sequence.spawn(4)
+    scene = load_scene(config.scene, dict(config.overrides) if config.overrides else None)
+    world = build_world(scene, world_seed)
+    if not world.fruits:
+        raise ValueError(f"scene {config.scene!r} (world seed {world_seed}) has no fruit")
+    sim = Simulator(world)
+    recorder = TrialRecorder(sim, world.fruits[0], config.record_rate_hz, config.capture_hz)
+    robot = SimRobot(sim, np.random.default_rng(robot_seq))
+    # The odometry's last update, read without integrating (station.recorder).
+    recorder.follow_odometry(lambda: robot.X_odom_W)
+    sim.step(config.settle_s)
+    # The recorder (truth) follows the fruit an operator would likely choose; the scoring
+    # judges the fruit the mission went for.
+    target_index = choose_target(world, sim)
+    recorder.retarget(world.fruits[target_index])
+
+    backend = TwinBackend(sim, robot, mocap_seq, operator_seq)
+    backend.associate.record()  # the scorer finds the fruit where it hung when estimated
+    mission_config = replace(
+        method_config(config.method, config.mission),
+        attempts_per_fruit=config.attempts,
+        max_fruits=1,
+    )
+    if scene.approach == "walk":
+        # No target is given: the operator looks, chooses and walks (mission APPROACH).
+        mission_config = replace(
+            mission_config,
+            look_at_B_m=config.look_at_B_m,
+            standoff_fruit_B_m=(config.standoff_m, 0.0),
+        )
+    station_config = StationConfig(
+        perception=config.perception,
+        mission=mission_config,
+        planner=config.planner,
+        detector_model=config.detector_model,
+        reposition_error_m=config.reposition_error_m,
+        world=config.world,
+    )
+    detector = detector_identity(config.detector_model) if config.perception == "camera" else None
+    # The twin world plans on the twin's model; the sensed one on the robot's own (the station
+    # builds that planner).
+    planner = TriManualPlanner(world.model, config.planner) if config.world == "twin" else None
+    station = build_station(station_config, backend, planner=planner)
+    return TrialSetUp(
+        wall0, cpu0, world_seed, scene, world, sim, robot, recorder, backend, station,
+        detector, target_index, mission_config,
+    )  # fmt: skip
 
 
 def last_attempt_twisted(result: MissionResult) -> bool:

@@ -77,6 +77,11 @@ class MissionConfig:
         estimate: what the camera locator reports of a fruit: ``corrected`` (the corrected
             centre and the refit axis, snapped plumb: ``mission.locator``) or ``centroid``
             (the paper's: the points' centroid and the OBB's long axis, as measured).
+        stance_reach_m: the survey's targets after the first lie at most this far from the base
+            horizontally [m]; one farther is left for a stance nearer it (``mission.row``);
+            None: no limit. 1.4 m: the stand-off's 1.15 m and a fruit's width either way; in
+            the first traced orchard row the survey's second targets 1.6-1.8 m away had no
+            view the Spot arm reaches, and each cost three prompts.
     """
 
     attempts_per_fruit: int = 1
@@ -112,6 +117,7 @@ class MissionConfig:
     pinch_retries: int = 1
     check_reach: bool = True
     estimate: Literal["corrected", "centroid"] = "corrected"
+    stance_reach_m: float | None = None
 
     def __post_init__(self) -> None:
         if self.attempts_per_fruit < 1:

@@ -25,6 +25,17 @@ def order(ctx: MissionContext, estimates: list[FruitEstimate]) -> list[FruitEsti
     return ranked
 
 
+def within_reach(ctx: MissionContext, ranked: list[FruitEstimate]) -> list[FruitEstimate]:
+    """``ranked`` less the targets after the first that lie farther from the base horizontally
+    than ``MissionConfig.stance_reach_m`` (left for a later stance; all kept when None)."""
+    reach = ctx.config.stance_reach_m
+    if reach is None or not ranked:
+        return ranked
+    p = ctx.X_WB()[:2, 3]
+    near = [e for e in ranked[1:] if float(np.linalg.norm(e.center_W[:2] - p)) <= reach]
+    return ranked[:1] + near
+
+
 def _order(ctx: MissionContext, estimates: list[FruitEstimate]) -> list[FruitEstimate]:
     key = ctx.config.order
     if key == "confidence":
@@ -47,7 +58,7 @@ def run(ctx: MissionContext) -> Transition:
     if aimed:
         ctx.robot.wait(c.settle_s)
         ctx.emit("survey_pose", "wrist camera pointed at the canopy")
-    targets = order(ctx, ctx.locate())[: c.max_fruits]
+    targets = within_reach(ctx, order(ctx, ctx.locate()))[: c.max_fruits]
     ctx.emit(
         "survey",
         f"{len(targets)} target(s) visible" if targets else "no fruit visible",
