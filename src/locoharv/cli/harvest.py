@@ -16,6 +16,7 @@ __all__ = [
     "FRUITS_CHOICES",
     "METHOD_CHOICES",
     "ORDER_CHOICES",
+    "SCHEDULE_CHOICES",
     "add_parser",
     "cmd_harvest",
     "cmd_harvest_hardware",
@@ -24,6 +25,8 @@ __all__ = [
 # The harvesting methods (``mission.config.METHODS``, which the parser cannot import: the
 # mission package loads the planner): this project's, and the paper's own.
 METHOD_CHOICES = ("locoharv", "paper")
+# How the harvest sequence's motions run (``mission.config.SCHEDULES``).
+SCHEDULE_CHOICES = ("overlap", "sequential")
 # What a trial harvests (``experiments.trial.FRUITS_CHOICES``): the fruit the operator chose,
 # or the tree and then the row (``mission.row``).
 FRUITS_CHOICES = ("one", "all")
@@ -59,6 +62,15 @@ def add_parser(subparsers: common.Subparsers) -> None:
         "workspace, re-location after the pinch, pinch re-check), or the paper's (paper: plain "
         "centroid and OBB axis, the ideal-pose gate alone, none of the rest, a single attempt; "
         "docs/mission.md, Methods)",
+    )
+    p.add_argument(
+        "--schedule",
+        choices=SCHEDULE_CHOICES,
+        default="overlap",
+        help="how the harvest sequence's motions run: overlap (the arms' unfold, retract and "
+        "fold together where their paths keep apart, corrections only where a step's end must "
+        "be exact) or sequential (one after another, every motion corrected: the schedule "
+        "before 2026-12-22); docs/planning.md, The schedule",
     )
     _add_fruits_options(p)
     common.add_detector_model_option(p)
@@ -248,6 +260,11 @@ def cmd_harvest(args: argparse.Namespace) -> int:
             raise ConfigError(
                 f"--method {args.method} runs in the twin only; the hardware harvest runs locoharv"
             )
+        if args.schedule != "overlap":
+            raise ConfigError(
+                f"--schedule {args.schedule} runs in the twin only; the hardware harvest runs "
+                "the overlap schedule"
+            )
         return cmd_harvest_hardware(args)
     common.use_offscreen_gl()
     common.single_thread_blas()
@@ -268,6 +285,9 @@ def cmd_harvest(args: argparse.Namespace) -> int:
         options["method"] = args.method
     config = trial_config(args.scene, args.perception, args.attempts, overrides, **options)
     config = _fruits_config(config, args)
+    if args.schedule != "overlap":
+        mission = dataclasses.replace(config.mission, schedule=args.schedule)
+        config = dataclasses.replace(config, mission=mission)
     if args.capture_hz is not None:
         config = dataclasses.replace(config, capture_hz=args.capture_hz)
     console = common.rich_console()
@@ -282,6 +302,8 @@ def cmd_harvest(args: argparse.Namespace) -> int:
         label = f"{args.scene} / {args.perception} / {args.method}"
         if args.fruits == "all":
             label += f" / all fruit, {args.order} first"
+        if args.schedule != "overlap":
+            label += f" / {args.schedule}"
         return _run_trials(console, config, args, out, label, kwargs)
 
 
