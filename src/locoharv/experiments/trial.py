@@ -80,6 +80,7 @@ __all__ = [
     "TrialRecording",
     "TrialResult",
     "cage_check",
+    "detach_events",
     "last_attempt_twisted",
     "run_trial",
     "trial_seeds",
@@ -380,11 +381,7 @@ def run_trial(
             f"{mission_outcome.value}; fruit {'in' if in_volume else 'not in'} the cage)",
         }
     )
-    events = [
-        {"fruit": e.fruit, "time": e.time, "kind": e.kind.value, "mode": e.mode.value,
-         "torsion_nm": e.torsion_nm, "pull_n": e.pull_n, "bend_nm": e.bend_nm}
-        for e in sim.events
-    ]  # fmt: skip
+    events = detach_events(sim)
     wall = time.perf_counter() - wall0
     cpu = time.process_time() - cpu0
     logger.info(
@@ -507,6 +504,16 @@ def set_up(config: TrialConfig, seed: int, trial: int) -> TrialSetUp:
         wall0, cpu0, world_seed, scene, world, sim, robot, recorder, backend, station,
         detector, target_index, mission_config,
     )  # fmt: skip
+
+
+def detach_events(sim: Simulator) -> list[dict[str, Any]]:
+    """The twin's detachments as a trial result keeps them: fruit, time [s], kind, mode and
+    the loads at the break (torsion [N·m], pull [N], bend [N·m])."""
+    return [
+        {"fruit": e.fruit, "time": e.time, "kind": e.kind.value, "mode": e.mode.value,
+         "torsion_nm": e.torsion_nm, "pull_n": e.pull_n, "bend_nm": e.bend_nm}
+        for e in sim.events
+    ]  # fmt: skip
 
 
 def last_attempt_twisted(result: MissionResult) -> bool:

@@ -45,7 +45,13 @@ from locoharv.experiments.scoring import (
     row_fruit_events,
     strict_outcome,
 )
-from locoharv.experiments.trial import TrialConfig, TrialResult, cage_check, set_up
+from locoharv.experiments.trial import (
+    TrialConfig,
+    TrialResult,
+    cage_check,
+    detach_events,
+    set_up,
+)
 from locoharv.mission.outcomes import Outcome
 from locoharv.mission.row import harvest_row
 from locoharv.mission.state_machine import Mission
@@ -305,11 +311,7 @@ def run_row_trial(
             f"first fruit {outcome.value}; collateral {collateral}",
         }
     )
-    events = [
-        {"fruit": e.fruit, "time": e.time, "kind": e.kind.value, "mode": e.mode.value,
-         "torsion_nm": e.torsion_nm, "pull_n": e.pull_n, "bend_nm": e.bend_nm}
-        for e in sim.events
-    ]  # fmt: skip
+    events = detach_events(sim)
     wall = time.perf_counter() - t.wall0
     logger.info(
         "row trial %d (seed %d): %d of %d fruit harvested, %.1f s simulated in %.1f s",
