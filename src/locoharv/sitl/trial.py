@@ -76,6 +76,7 @@ def run_sitl_trial(config: SitlTrialConfig, seed: int, trial: int) -> dict[str, 
     from locoharv.errors import ConfigError, LocoHarvError
     from locoharv.experiments.cycle_bound import last_attempt_cycle_fields
     from locoharv.experiments.hardware_harvest import vision_station_config
+    from locoharv.experiments.productivity import time_split
     from locoharv.experiments.trial import last_attempt_twisted, trial_seeds
     from locoharv.mission.safety import SafeRobot
     from locoharv.robot.model import robot_spec
@@ -153,6 +154,10 @@ def run_sitl_trial(config: SitlTrialConfig, seed: int, trial: int) -> dict[str, 
     # The last attempt's motions against their bound, on the robot's clock, as run_trial has
     # them (``experiments.cycle_bound``).
     timing = last_attempt_cycle_fields(result.log, record, cycle)
+    # The mission's time by activity on the robot's clock (monotonic: from its first entry).
+    t0 = float(result.log[0]["time"]) if result.log else 0.0
+    relative = [{**e, "time": float(e["time"]) - t0} for e in result.log]
+    split = time_split(relative, relative[-1]["time"] if relative else 0.0)
     log_rows = station.log + result.log
     log_rows.append(
         {
@@ -190,6 +195,8 @@ def run_sitl_trial(config: SitlTrialConfig, seed: int, trial: int) -> dict[str, 
         # a robot does not spend: no trials-per-CPU-hour figure for SITL.
         "cpu_time_s": None,
         "timing": timing["timing"],
+        "time_split_s": split,
+        "row": None,  # one fruit: the row is the sim backend's (--fruits all)
         "log": log_rows,
         "recording": {},
         "target_fruit": score["target_fruit"],
